@@ -1,0 +1,1 @@
+//! hil (to be built).

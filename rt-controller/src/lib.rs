@@ -1,0 +1,1 @@
+//! rt-controller (to be built).

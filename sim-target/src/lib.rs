@@ -1,0 +1,1 @@
+//! sim-target (to be built).

@@ -13,6 +13,8 @@ pub enum Error {
     Malformed,
     /// The bytes decoded to a message but more bytes followed it.
     TrailingBytes,
+    /// The bytes decoded to a message but are not its canonical encoding (an over-long varint).
+    NonCanonical,
     /// A stream frame's COBS encoding is invalid.
     Cobs,
     /// A stream frame's CRC-32 does not match its payload.
@@ -48,6 +50,7 @@ impl fmt::Display for Error {
             Error::BufferTooSmall => f.write_str("output buffer too small"),
             Error::Malformed => f.write_str("malformed message"),
             Error::TrailingBytes => f.write_str("trailing bytes after message"),
+            Error::NonCanonical => f.write_str("non-canonical encoding"),
             Error::Cobs => f.write_str("invalid COBS encoding"),
             Error::Crc => f.write_str("CRC-32 mismatch"),
             Error::FrameTooShort => f.write_str("frame too short to hold its CRC"),

@@ -284,11 +284,17 @@ pub fn encode<'b, T: WireMessage>(msg: &T, buf: &'b mut [u8]) -> Result<&'b [u8]
     Ok(postcard::to_slice(msg, buf)?)
 }
 
-/// Decodes exactly one `T` from `bytes`; trailing bytes are an error.
+/// Decodes exactly one `T` from `bytes`. Trailing bytes are an error, and so is any encoding other
+/// than the one [`encode`] produces (postcard alone accepts over-long varints), so every message
+/// has exactly one valid encoding.
 pub fn decode<T: WireMessage>(bytes: &[u8]) -> Result<T, Error> {
     let (msg, rest) = postcard::take_from_bytes::<T>(bytes)?;
     if !rest.is_empty() {
         return Err(Error::TrailingBytes);
+    }
+    let mut canonical = [0u8; MAX_MESSAGE_LEN];
+    if encode(&msg, &mut canonical)? != bytes {
+        return Err(Error::NonCanonical);
     }
     Ok(msg)
 }

@@ -295,6 +295,13 @@ fn max_encoded_len_matches_worst_case_values() {
 }
 
 #[test]
+fn overlong_varints_are_refused() {
+    // Found by the link_decode fuzz target: postcard reads [0xFA, 0x00] as the varint 122.
+    assert_eq!(decode::<ControllerMsg>(&[0, 0xFA, 0x00, 0]), Err(Error::NonCanonical));
+    assert!(decode::<ControllerMsg>(&[0, 122, 0]).is_ok());
+}
+
+#[test]
 fn small_buffers_are_errors_not_panics() {
     let msg = ControllerMsg::Observation(worst_observation());
     let mut small = [0u8; 16];

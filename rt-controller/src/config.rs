@@ -1,0 +1,198 @@
+//! Every tunable of the controller, with defaults that run (TOML, serde).
+
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+
+/// The controller's configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Control period, s (the paper's 20 Hz).
+    pub tick_period: f64,
+    /// Actions per episode (the paper's 600).
+    pub episode_ticks: u32,
+    /// Limits applied to the learner's actions.
+    pub action: ActionLimits,
+    /// Differential inverse kinematics.
+    pub ik: IkConfig,
+    /// Safety monitor.
+    pub safety: SafetyConfig,
+    /// Grip force limit sent with every gripper command, N (the 2F-85 does 20–235 N).
+    pub grip_force: f64,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            tick_period: 0.05,
+            episode_ticks: 600,
+            action: ActionLimits::default(),
+            ik: IkConfig::default(),
+            safety: SafetyConfig::default(),
+            grip_force: 40.0,
+        }
+    }
+}
+
+/// Limits of the 5-D action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActionLimits {
+    /// Largest pinch-point speed, m/s (the paper's 0.05); faster commands are scaled down.
+    pub max_linear_speed: f64,
+    /// Largest yaw rate, rad/s.
+    pub max_yaw_rate: f64,
+    /// Largest finger velocity, rad/s (150 mm/s of stroke ≈ 1.41 rad/s of finger angle).
+    pub max_finger_velocity: f64,
+    /// An action component beyond this many times its limit is not clamped but rejected as absurd.
+    pub absurd_factor: f64,
+}
+
+impl Default for ActionLimits {
+    fn default() -> Self {
+        Self { max_linear_speed: 0.05, max_yaw_rate: 0.5, max_finger_velocity: 1.4, absurd_factor: 100.0 }
+    }
+}
+
+/// An axis-aligned box, world frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Aabb {
+    /// Lower corner.
+    pub min: [f64; 3],
+    /// Upper corner.
+    pub max: [f64; 3],
+}
+
+/// The QP's weights, gains and limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IkConfig {
+    /// Weight of the linear-velocity rows of the tracking error.
+    pub linear_weight: f64,
+    /// Weight of the angular-velocity rows, m²/rad².
+    pub angular_weight: f64,
+    /// Damping λ of ‖q̇ − q̇_posture‖².
+    pub damping: f64,
+    /// Gain pulling the arm towards `rest_posture` in the null space, 1/s.
+    pub posture_gain: f64,
+    /// Posture the null-space term pulls towards, rad.
+    pub rest_posture: [f64; 7],
+    /// Proportional gain holding the gripper pointing down (roll and pitch), 1/s.
+    pub orientation_gain: f64,
+    /// Gain of the Cartesian position correction towards the integrated command, 1/s.
+    pub position_gain: f64,
+    /// The integrated command is kept within this distance of the measured pinch point, m (so a
+    /// blocked motion never winds up).
+    pub max_position_error: f64,
+    /// Fraction of the URDF joint velocity limits the QP may use.
+    pub velocity_scale: f64,
+    /// Distance kept from the joint position limits, rad.
+    pub joint_margin: f64,
+    /// Fraction of the remaining distance to a position or workspace limit that one tick may
+    /// cover, so the arm slows down as it approaches a limit and stops before it.
+    pub limit_approach: f64,
+    /// Where the pinch point may go.
+    pub workspace: Aabb,
+    /// Interior-point iteration cap of the QP.
+    pub max_iterations: u32,
+}
+
+/// The arm's posture at the start of an episode: pinch point at (0.62, 0, 0.30) m, pointing down,
+/// tool x axis along world y (found by numerical IK; `tests/kinematics.rs` checks it).
+pub const START_POSTURE: [f64; 7] = [-0.3042, -1.2788, 0.0639, 1.4431, -0.0186, 1.4071, 3.0762];
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        Self {
+            linear_weight: 1.0,
+            angular_weight: 0.1,
+            damping: 1e-4,
+            posture_gain: 0.2,
+            rest_posture: START_POSTURE,
+            orientation_gain: 2.0,
+            position_gain: 2.0,
+            max_position_error: 0.005,
+            velocity_scale: 0.5,
+            joint_margin: 0.05,
+            limit_approach: 0.5,
+            workspace: Aabb { min: [0.30, -0.35, 0.09], max: [0.95, 0.45, 0.55] },
+            max_iterations: 50,
+        }
+    }
+}
+
+/// The safety monitor's thresholds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Limit on each principal axis of the wrist force, N (the paper's 15 N).
+    pub force_limit: f64,
+    /// Limit on each principal axis of the wrist torque, N·m.
+    pub torque_limit: f64,
+    /// Consecutive ticks without a valid action before the watchdog ends the episode.
+    pub watchdog_ticks: u32,
+    /// Consecutive ticks a bus node may be missing or stale before a fault stop.
+    pub stale_ticks: u32,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self { force_limit: 15.0, torque_limit: 2.0, watchdog_ticks: 10, stale_ticks: 3 }
+    }
+}
+
+impl ControllerConfig {
+    /// Parses a TOML document; missing keys take their defaults, unknown keys are errors.
+    pub fn from_toml(text: &str) -> Result<Self, Error> {
+        let config: Self = toml::from_str(text).map_err(|e| Error::Config(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks that every value is usable.
+    pub fn validate(&self) -> Result<(), Error> {
+        let positive = [
+            ("tick_period", self.tick_period),
+            ("action.max_linear_speed", self.action.max_linear_speed),
+            ("action.max_yaw_rate", self.action.max_yaw_rate),
+            ("action.max_finger_velocity", self.action.max_finger_velocity),
+            ("ik.linear_weight", self.ik.linear_weight),
+            ("ik.angular_weight", self.ik.angular_weight),
+            ("ik.damping", self.ik.damping),
+            ("ik.max_position_error", self.ik.max_position_error),
+            ("ik.velocity_scale", self.ik.velocity_scale),
+            ("ik.limit_approach", self.ik.limit_approach),
+            ("safety.force_limit", self.safety.force_limit),
+            ("safety.torque_limit", self.safety.torque_limit),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::Config(format!("{name} must be a positive number, got {v}")));
+            }
+        }
+        if self.action.absurd_factor < 1.0 {
+            return Err(Error::Config("action.absurd_factor must be at least 1".into()));
+        }
+        if self.ik.limit_approach > 1.0 || self.ik.velocity_scale > 1.0 {
+            return Err(Error::Config("ik.limit_approach and ik.velocity_scale must be at most 1".into()));
+        }
+        let w = &self.ik.workspace;
+        if (0..3).any(|i| !(w.min[i] < w.max[i])) {
+            return Err(Error::Config("ik.workspace.min must be below ik.workspace.max on every axis".into()));
+        }
+        if self.episode_ticks == 0 || self.safety.watchdog_ticks == 0 || self.safety.stale_ticks == 0 {
+            return Err(Error::Config("episode_ticks, watchdog_ticks and stale_ticks must be at least 1".into()));
+        }
+        if !(20.0..=235.0).contains(&self.grip_force) {
+            return Err(Error::Config(format!("grip_force must be within 20–235 N, got {}", self.grip_force)));
+        }
+        Ok(())
+    }
+
+    /// A 64-bit FNV-1a digest of the configuration, exchanged in the learner-link handshake.
+    pub fn digest(&self) -> u64 {
+        let text = toml::to_string(self).unwrap_or_default();
+        text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+    }
+}

@@ -156,6 +156,11 @@ impl Controller {
         &self.ik
     }
 
+    /// The IK solver, mutably (for benchmarks that time a solve on its own).
+    pub fn ik_mut(&mut self) -> &mut QpIk {
+        &mut self.ik
+    }
+
     /// The running episode and the tick it is at, if any.
     pub fn running(&self) -> Option<Tag> {
         match self.phase {

@@ -28,6 +28,10 @@ type Matrix7 = SMatrix<f64, JOINTS, JOINTS>;
 
 /// Rows of the constraint matrix: 7 upper, 7 lower joint bounds, 3 upper, 3 lower workspace bounds.
 const ROWS: usize = 2 * JOINTS + 6;
+/// The objective is multiplied by this before it goes to the solver (the optimum is unchanged):
+/// at 5 cm/s the unscaled objective is ~1e-4, so the solver's absolute tolerances would leave
+/// micro-rad/s errors; scaled to order one they vanish, without the cost of tighter tolerances.
+const OBJECTIVE_SCALE: f64 = 1e3;
 /// Stored entries of P's upper triangle.
 const P_NNZ: usize = JOINTS * (JOINTS + 1) / 2;
 /// Stored entries of A: per column ±1 and six Jacobian entries.
@@ -125,9 +129,8 @@ fn settings(config: &IkConfig) -> Result<DefaultSettings<f64>, Error> {
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
         .max_iter(config.max_iterations)
-        .tol_gap_abs(1e-10)
-        .tol_gap_rel(1e-10)
-        .tol_feas(1e-10)
+        .iterative_refinement_enable(false)
+        .equilibrate_enable(false)
         .build()
         .map_err(|e| Error::Solver(e.to_string()))
 }
@@ -213,7 +216,7 @@ impl QpIk {
         let mut n = 0;
         for col in 0..JOINTS {
             for row in 0..=col {
-                self.p_values[n] = h[(row, col)];
+                self.p_values[n] = OBJECTIVE_SCALE * h[(row, col)];
                 n += 1;
             }
         }
@@ -226,7 +229,7 @@ impl QpIk {
                 a[2 + r] = jv[(r, col)];
                 a[5 + r] = -jv[(r, col)];
             }
-            self.q_vector[col] = -c[col];
+            self.q_vector[col] = -OBJECTIVE_SCALE * c[col];
             self.b_vector[col] = bounds.upper[col];
             self.b_vector[JOINTS + col] = -bounds.lower[col];
         }

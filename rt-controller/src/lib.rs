@@ -18,8 +18,10 @@ pub mod config;
 pub mod controller;
 mod error;
 pub mod ik;
+pub mod link;
 pub mod robot;
 pub mod rt_heap;
+pub mod runner;
 pub mod safety;
 
 pub use config::ControllerConfig;

@@ -179,10 +179,11 @@ fn at_a_joint_limit_the_arm_slows_and_stops() {
     let last = *j6.last().unwrap();
     let margin = IkConfig::default().joint_margin;
     assert!(last > upper - margin - 1e-3, "stopped early at {last}");
-    // Slows down: the last steps before stopping shrink.
+    // Slows down, then stops: the steps shrink monotonically into the stop and stay stopped.
     let steps: Vec<f64> = j6.windows(2).map(|w| w[1] - w[0]).collect();
     let at_speed = steps.iter().cloned().fold(0.0, f64::max);
-    assert!(steps.last().unwrap().abs() < 1e-3 * at_speed, "still moving: {:?}", &steps[steps.len() - 3..]);
-    let approach: Vec<f64> = steps.iter().rev().take(20).cloned().collect();
-    assert!(approach.windows(2).all(|w| w[0] <= w[1] + 1e-12), "not slowing monotonically: {approach:?}");
+    let stop = steps.iter().position(|s| s.abs() < 1e-4 * at_speed).expect("the joint stops");
+    assert!(steps[stop..].iter().all(|s| s.abs() < 1e-4 * at_speed), "moves again after stopping");
+    let approach = &steps[stop - 8..stop];
+    assert!(approach.windows(2).all(|w| w[1] < w[0]), "not slowing into the limit: {approach:?}");
 }

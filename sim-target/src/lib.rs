@@ -1,1 +1,25 @@
-//! sim-target (to be built).
+//! The Rapier physics cell that stands in for the robot: a Sawyer arm with an FT300 and a
+//! Robotiq 2F-85, a free peg with a star tip, a basket with sloped sides and a socket with a star
+//! hole (DESIGN §2). Public API in SI units and the world frame; millimetres only inside the
+//! physics world.
+//!
+//! - [`cell`]: reset, commands, stepping, state;
+//! - [`nodes`]: the same cell as the robot bus's CAN nodes;
+//! - [`truth`]: ground truth (tip, hole, roll, depth);
+//! - [`arm`], [`gripper`], [`geometry`]: the parts;
+//! - [`config`]: every tunable.
+
+pub mod arm;
+pub mod cell;
+pub mod config;
+mod error;
+pub mod geometry;
+pub mod gripper;
+pub mod nodes;
+pub mod truth;
+mod world;
+
+pub use cell::{Cell, CellCommand, CellState, ResetOptions, Wrench};
+pub use config::CellConfig;
+pub use error::Error;
+pub use truth::TipOrientation;

@@ -1,0 +1,334 @@
+//! The cell: reset, commands, stepping and state, in SI units and the world frame.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use protocol::can::CommandMode;
+use protocol::link::OrientationRequest;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::PhysicsWorld;
+
+use crate::Error;
+use crate::arm::{ArmModel, JOINTS, JointDrives};
+use crate::config::CellConfig;
+use crate::geometry;
+use crate::gripper::{GripperCommand, GripperDrive, GripperReading};
+use crate::world::{self, Bodies, MM, Shapes, to_si_pose, to_sim_pose};
+
+/// How to reset the cell.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ResetOptions {
+    /// Which tip orientation the random drop must give.
+    pub orientation: OrientationRequest,
+    /// Place the peg exactly here instead (overrides the random placement and `orientation`).
+    pub peg_pose: Option<Isometry3<f64>>,
+    /// Start the arm here instead of the configured start posture.
+    pub arm_posture: Option<[f64; JOINTS]>,
+}
+
+/// Commands for the arm and the gripper, as the drives receive them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CellCommand {
+    /// Joint velocities, rad/s.
+    pub joint_velocity: [f64; JOINTS],
+    /// Track or hold.
+    pub joint_mode: CommandMode,
+    /// The gripper's command.
+    pub gripper: GripperCommand,
+}
+
+impl CellCommand {
+    /// Everything still, at the given grip force.
+    pub fn hold(grip_force: f64) -> Self {
+        Self {
+            joint_velocity: [0.0; JOINTS],
+            joint_mode: CommandMode::Hold,
+            gripper: GripperCommand { velocity: 0.0, force_limit: grip_force, mode: CommandMode::Hold },
+        }
+    }
+}
+
+/// A wrench in the sensor frame: force the tool exerts on the sensor (N), and torque about the
+/// sensor frame's origin (N·m). Zeroed at reset with the gripper in free air, as a real sensor is.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Wrench {
+    /// Force, N.
+    pub force: [f64; 3],
+    /// Torque, N·m.
+    pub torque: [f64; 3],
+}
+
+/// One joint's reading.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct JointReading {
+    /// Angle, rad.
+    pub position: f64,
+    /// Velocity, rad/s.
+    pub velocity: f64,
+    /// Torque that holds the arm against gravity and the wrist load, N·m.
+    pub torque: f64,
+    /// The joint sits at a position limit.
+    pub at_limit: bool,
+}
+
+/// Everything the bus nodes report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CellState {
+    /// Simulated time since reset, s.
+    pub time: f64,
+    /// The joints.
+    pub joints: [JointReading; JOINTS],
+    /// The gripper.
+    pub gripper: GripperReading,
+    /// The wrist sensor.
+    pub wrench: Wrench,
+    /// Pose of the peg (handle centre), world frame.
+    pub peg: Isometry3<f64>,
+}
+
+/// Physics steps over which the wrist sensor's reading is averaged (its 100 Hz sample period).
+const SENSOR_WINDOW: u32 = 20;
+
+/// Datasheet noise of the FT300 (facts file): force N, torque N·m, one σ per axis.
+const FORCE_NOISE: [f64; 3] = [1.2, 1.2, 0.5];
+const TORQUE_NOISE: [f64; 3] = [0.02, 0.02, 0.12];
+
+/// The simulated robot cell.
+pub struct Cell {
+    config: CellConfig,
+    model: ArmModel,
+    shapes: Shapes,
+    world: PhysicsWorld,
+    bodies: Bodies,
+    drives: JointDrives,
+    gripper: GripperDrive,
+    link_poses: Vec<Isometry3<f64>>,
+    /// Raw wrist load (sensor frame, SI) summed over the current sensor window, and its count.
+    window: ([f64; 6], u32),
+    /// The latest raw sensor sample (sensor frame, SI).
+    raw: [f64; 6],
+    tare: [f64; 6],
+    noise: ChaCha8Rng,
+    time: f64,
+}
+
+impl Cell {
+    /// A cell reset with seed 0.
+    pub fn new(config: CellConfig) -> Result<Self, Error> {
+        config.validate()?;
+        let model = ArmModel::sawyer_2f85()?;
+        let shapes = Shapes::new();
+        let mut link_poses = vec![Isometry3::identity(); model.links.len()];
+        let posture = config.arm.start_posture;
+        model.link_poses(&posture, &mut link_poses);
+        let (world, bodies) = world::build(&config, &model, &shapes, &link_poses, &Isometry3::identity());
+        let drives = JointDrives::new(model.limits, posture, config.arm.max_acceleration);
+        let gripper = GripperDrive::new(config.gripper.default_force, config.gripper.max_stroke_speed);
+        let mut cell = Self {
+            config,
+            model,
+            shapes,
+            world,
+            bodies,
+            drives,
+            gripper,
+            link_poses,
+            window: ([0.0; 6], 0),
+            raw: [0.0; 6],
+            tare: [0.0; 6],
+            noise: ChaCha8Rng::seed_from_u64(0),
+            time: 0.0,
+        };
+        cell.reset(0, &ResetOptions::default());
+        Ok(cell)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CellConfig {
+        &self.config
+    }
+
+    /// The arm's model.
+    pub fn arm_model(&self) -> &ArmModel {
+        &self.model
+    }
+
+    /// Rebuilds the cell from scratch: the arm at its start posture at rest, the gripper open and
+    /// the peg lying on the basket floor at a random position and yaw on a random face (so both
+    /// tip orientations are equally likely), all determined by `seed`. The same seed and options
+    /// always give the same cell, bit for bit.
+    pub fn reset(&mut self, seed: u64, options: &ResetOptions) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let peg = options.peg_pose.unwrap_or_else(|| self.random_peg_pose(&mut rng, options.orientation));
+        let posture = options.arm_posture.unwrap_or(self.config.arm.start_posture);
+        self.model.link_poses(&posture, &mut self.link_poses);
+        (self.world, self.bodies) = world::build(&self.config, &self.model, &self.shapes, &self.link_poses, &peg);
+        self.drives = JointDrives::new(self.model.limits, posture, self.config.arm.max_acceleration);
+        self.gripper = GripperDrive::new(self.config.gripper.default_force, self.config.gripper.max_stroke_speed);
+        self.noise = ChaCha8Rng::seed_from_u64(rng.random());
+        self.tare = [0.0; 6];
+        self.window = ([0.0; 6], 0);
+        // Let contacts settle, then zero the wrist sensor with the gripper in free air.
+        let settle_steps = 2 * SENSOR_WINDOW;
+        let mut sum = [0.0; 6];
+        for _ in 0..settle_steps {
+            self.physics_step();
+            for (s, r) in sum.iter_mut().zip(self.raw) {
+                *s += r;
+            }
+        }
+        self.tare = sum.map(|s| s / f64::from(settle_steps));
+        self.time = 0.0;
+    }
+
+    /// A peg pose on the floor: yaw uniform, face chosen by `orientation`, position uniform
+    /// where the whole peg lies on the flat floor with a 5 mm margin.
+    fn random_peg_pose(&self, rng: &mut ChaCha8Rng, orientation: OrientationRequest) -> Isometry3<f64> {
+        let face: u8 = match orientation {
+            OrientationRequest::Random => rng.random_range(0..4),
+            OrientationRequest::Right => 2 * rng.random_range(0..2),
+            OrientationRequest::Wrong => 2 * rng.random_range(0..2) + 1,
+        };
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU));
+        let rotation =
+            yaw * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), f64::from(face) * std::f64::consts::FRAC_PI_2);
+        let floor = Vector3::from(self.config.layout.basket_floor);
+        let limit = self.config.layout.basket_half_size - 0.005;
+        let half_width = f64::from(geometry::HANDLE_HALF[1]) / MM;
+        let ends = [f64::from(geometry::TIP_END_X) / MM, -f64::from(geometry::HANDLE_HALF[0]) / MM];
+        loop {
+            let offset = Vector3::new(rng.random_range(-limit..limit), rng.random_range(-limit..limit), 0.0);
+            let fits = ends.iter().all(|&x| {
+                [-half_width, half_width].iter().all(|&y| {
+                    // The handle's cross-section is square: the footprint depends on the yaw only.
+                    let p = offset + yaw * Vector3::new(x, y, 0.0);
+                    p.x.abs() <= limit && p.y.abs() <= limit
+                })
+            });
+            if fits {
+                let z = f64::from(geometry::HANDLE_HALF[2]) / MM + 1e-4;
+                return Isometry3::from_parts(Translation3::from(floor + offset + Vector3::new(0.0, 0.0, z)), rotation);
+            }
+        }
+    }
+
+    /// Takes new commands; the drives follow them from the next physics step.
+    pub fn apply(&mut self, command: &CellCommand) {
+        self.drives.command = command.joint_velocity;
+        self.drives.mode = command.joint_mode;
+        self.gripper.command = command.gripper;
+    }
+
+    /// Advances one control tick (`steps_per_tick` physics steps).
+    pub fn step_tick(&mut self) {
+        for _ in 0..self.config.physics.steps_per_tick {
+            self.physics_step();
+        }
+    }
+
+    /// Advances one physics step.
+    pub fn physics_step(&mut self) {
+        let dt = self.config.physics.dt;
+        self.drives.step(dt);
+        self.model.link_poses(&self.drives.position, &mut self.link_poses);
+        for &(link, body) in &self.bodies.links {
+            self.world.bodies[body].set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
+        }
+        self.gripper.drive(&mut self.world, &self.bodies, dt);
+        self.world.step();
+        let substeps = f64::from(self.config.physics.solver_iterations);
+        self.gripper.measure(&self.world, &self.bodies, dt, substeps);
+        self.sample_wrist(dt, substeps);
+        self.time += dt;
+    }
+
+    /// Reads the palm's fixed joint: the load the tool puts on the sensor, in the sensor frame.
+    fn sample_wrist(&mut self, dt: f64, substeps: f64) {
+        let impulses = self.world.impulse_joints.get(self.bodies.wrist).map_or([0.0; 6], |j| j.impulses);
+        let to_force = substeps / dt / MM; // kg·mm/s → N
+        let to_torque = substeps / dt / (MM * MM); // kg·mm²/s → N·m
+        let sample: [f64; 6] =
+            std::array::from_fn(|i| f64::from(impulses[i]) * if i < 3 { to_force } else { to_torque });
+        let (sum, n) = &mut self.window;
+        for (s, v) in sum.iter_mut().zip(sample) {
+            *s += v;
+        }
+        *n += 1;
+        if *n == SENSOR_WINDOW {
+            self.raw = sum.map(|s| s / f64::from(SENSOR_WINDOW));
+            self.window = ([0.0; 6], 0);
+        }
+    }
+
+    /// Everything the bus nodes report now. Sensor noise, if configured, is drawn afresh.
+    pub fn state(&mut self) -> CellState {
+        let mut wrench = Wrench {
+            force: std::array::from_fn(|i| self.raw[i] - self.tare[i]),
+            torque: std::array::from_fn(|i| self.raw[i + 3] - self.tare[i + 3]),
+        };
+        if self.config.sensor.noise {
+            for i in 0..3 {
+                wrench.force[i] += FORCE_NOISE[i] * gaussian(&mut self.noise);
+                wrench.torque[i] += TORQUE_NOISE[i] * gaussian(&mut self.noise);
+            }
+        }
+        // Joint torques carry the physical load on the flange (untared).
+        let sensor = self.link_poses[self.model.sensor_link];
+        let force = sensor.rotation * Vector3::new(self.raw[0], self.raw[1], self.raw[2]);
+        let torque = sensor.rotation * Vector3::new(self.raw[3], self.raw[4], self.raw[5]);
+        let tau = self.model.joint_torques(&self.link_poses, &force, &torque);
+        let joints = std::array::from_fn(|j| JointReading {
+            position: self.drives.position[j],
+            velocity: self.drives.velocity[j],
+            torque: tau[j],
+            at_limit: self.drives.at_limit(j),
+        });
+        CellState { time: self.time, joints, gripper: self.gripper.reading(), wrench, peg: self.peg_pose() }
+    }
+
+    /// Pose of the peg (handle centre), world frame.
+    pub fn peg_pose(&self) -> Isometry3<f64> {
+        to_si_pose(self.world.bodies[self.bodies.peg].position())
+    }
+
+    /// Linear velocity of the peg, m/s.
+    pub fn peg_velocity(&self) -> Vector3<f64> {
+        world::to_si(self.world.bodies[self.bodies.peg].linvel())
+    }
+
+    /// Pose of the pinch point from the drives' joint angles, world frame.
+    pub fn pinch_pose(&self) -> Isometry3<f64> {
+        self.link_poses[self.model.pinch_link]
+    }
+
+    /// Pose of the wrist sensor frame, world frame.
+    pub fn sensor_pose(&self) -> Isometry3<f64> {
+        self.link_poses[self.model.sensor_link]
+    }
+
+    /// The drives' joint angles.
+    pub fn joint_positions(&self) -> [f64; JOINTS] {
+        self.drives.position
+    }
+
+    /// World poses of every arm link (for drawing).
+    pub fn link_poses(&self) -> &[Isometry3<f64>] {
+        &self.link_poses
+    }
+
+    /// The fingers' pad centres, world frame (for drawing).
+    pub fn finger_positions(&self) -> [Point3<f64>; 2] {
+        self.bodies.fingers.map(|f| {
+            let body = &self.world.bodies[f];
+            let collider = body.colliders().first().and_then(|c| self.world.colliders.get(*c));
+            let p = collider.map_or(body.translation(), |c| c.position().translation);
+            Point3::from(world::to_si(p))
+        })
+    }
+}
+
+/// One standard normal sample (Box–Muller).
+fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}

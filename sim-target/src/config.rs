@@ -1,0 +1,202 @@
+//! Every tunable of the cell, with defaults that run (TOML, serde). SI units.
+
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+
+/// The cell's configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CellConfig {
+    /// Physics integration.
+    pub physics: PhysicsConfig,
+    /// Where things stand.
+    pub layout: Layout,
+    /// The arm's drives.
+    pub arm: ArmConfig,
+    /// The 2F-85 gripper.
+    pub gripper: GripperConfig,
+    /// The wrist force/torque sensor.
+    pub sensor: SensorConfig,
+    /// Material of the peg.
+    pub peg: PegConfig,
+}
+
+impl Default for CellConfig {
+    fn default() -> Self {
+        Self {
+            physics: PhysicsConfig::default(),
+            layout: Layout::default(),
+            arm: ArmConfig::default(),
+            gripper: GripperConfig::default(),
+            sensor: SensorConfig::default(),
+            peg: PegConfig::default(),
+        }
+    }
+}
+
+/// Rapier's integration settings (DESIGN §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PhysicsConfig {
+    /// Physics step, s (the paper's 0.5 ms).
+    pub dt: f64,
+    /// Physics steps per control tick (100 × 0.5 ms = 50 ms).
+    pub steps_per_tick: u32,
+    /// Solver substeps per physics step.
+    pub solver_iterations: u32,
+    /// Natural frequency of contacts between moving bodies, Hz.
+    pub contact_frequency: f64,
+    /// Natural frequency of contacts with fixed bodies, Hz.
+    pub static_contact_frequency: f64,
+    /// Distance below which contacts are predicted, m.
+    pub prediction_distance: f64,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self {
+            dt: 0.0005,
+            steps_per_tick: 100,
+            solver_iterations: 6,
+            contact_frequency: 300.0,
+            static_contact_frequency: 600.0,
+            prediction_distance: 0.002,
+        }
+    }
+}
+
+/// Positions of the basket and the socket, world frame (the robot base is the origin).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Layout {
+    /// Centre of the basket floor's top face, m (a peg lying on it has its centre 10 mm higher).
+    pub basket_floor: [f64; 3],
+    /// Half-size of the flat floor, m (the paper's 20 × 20 cm base).
+    pub basket_half_size: f64,
+    /// Height the 45° slopes rise above the floor, m.
+    pub slope_height: f64,
+    /// Centre of the hole's entrance on the socket's front face, m; the hole axis is world +y.
+    pub hole_entrance: [f64; 3],
+    /// Depth along the hole axis of the point the insert reward measures the tip against, m.
+    pub hole_target_depth: f64,
+}
+
+impl Default for Layout {
+    fn default() -> Self {
+        Self {
+            basket_floor: [0.62, 0.0, 0.07],
+            basket_half_size: 0.10,
+            slope_height: 0.08,
+            hole_entrance: [0.62, 0.25, 0.19],
+            hole_target_depth: 0.020,
+        }
+    }
+}
+
+/// The arm's drives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmConfig {
+    /// Joint angles at the start of an episode, rad.
+    pub start_posture: [f64; 7],
+    /// Acceleration limit of every drive, rad/s² (ours: the facts file has none).
+    pub max_acceleration: f64,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        Self { start_posture: [-0.3042, -1.2788, 0.0639, 1.4431, -0.0186, 1.4071, 3.0762], max_acceleration: 10.0 }
+    }
+}
+
+/// The 2F-85.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GripperConfig {
+    /// Largest opening speed of the stroke, m/s (datasheet: 0.02–0.15).
+    pub max_stroke_speed: f64,
+    /// Grip force limit when a command gives none, N (datasheet: 20–235).
+    pub default_force: f64,
+    /// Mass of each finger, kg (≥ 16 g keeps the grasp stable, DESIGN §7).
+    pub finger_mass: f64,
+    /// Friction coefficient of the finger pads.
+    pub pad_friction: f64,
+}
+
+impl Default for GripperConfig {
+    fn default() -> Self {
+        Self { max_stroke_speed: 0.15, default_force: 40.0, finger_mass: 0.05, pad_friction: 1.0 }
+    }
+}
+
+/// The FT300.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Add the datasheet's noise (σ = 1.2, 1.2, 0.5 N and 0.02, 0.02, 0.12 N·m per sample).
+    pub noise: bool,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self { noise: false }
+    }
+}
+
+/// The peg's material.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PegConfig {
+    /// Density, kg/m³ (1250 gives about 45 g).
+    pub density: f64,
+    /// Friction coefficient.
+    pub friction: f64,
+    /// Restitution.
+    pub restitution: f64,
+}
+
+impl Default for PegConfig {
+    fn default() -> Self {
+        Self { density: 1250.0, friction: 0.8, restitution: 0.1 }
+    }
+}
+
+impl CellConfig {
+    /// Parses a TOML document; missing keys take their defaults, unknown keys are errors.
+    pub fn from_toml(text: &str) -> Result<Self, Error> {
+        let config: Self = toml::from_str(text).map_err(|e| Error::Config(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks that every value is usable.
+    pub fn validate(&self) -> Result<(), Error> {
+        let positive = [
+            ("physics.dt", self.physics.dt),
+            ("physics.contact_frequency", self.physics.contact_frequency),
+            ("physics.static_contact_frequency", self.physics.static_contact_frequency),
+            ("physics.prediction_distance", self.physics.prediction_distance),
+            ("layout.basket_half_size", self.layout.basket_half_size),
+            ("layout.slope_height", self.layout.slope_height),
+            ("arm.max_acceleration", self.arm.max_acceleration),
+            ("gripper.max_stroke_speed", self.gripper.max_stroke_speed),
+            ("gripper.finger_mass", self.gripper.finger_mass),
+            ("gripper.pad_friction", self.gripper.pad_friction),
+            ("peg.density", self.peg.density),
+            ("peg.friction", self.peg.friction),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::Config(format!("{name} must be a positive number, got {v}")));
+            }
+        }
+        if self.physics.steps_per_tick == 0 || self.physics.solver_iterations == 0 {
+            return Err(Error::Config("physics.steps_per_tick and solver_iterations must be at least 1".into()));
+        }
+        if !(20.0..=235.0).contains(&self.gripper.default_force) {
+            return Err(Error::Config("gripper.default_force must be within 20–235 N".into()));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,181 @@
+//! Shapes of the cell's objects, in millimetres (the Rapier side of the boundary).
+//!
+//! The peg (DESIGN §2): a 20×20×80 mm cuboid handle and a 35 mm six-point star tip, coaxial, the
+//! tip along the peg's +x axis, with a 1 mm chamfer at its end. Peg frame origin: the handle's
+//! centre. A star point is aligned with the handle's ±y faces, so a peg lying on a ±z face has its
+//! star in the "right" orientation and one lying on a ±y face is 30° off.
+//!
+//! The socket: a wall with a star hole whose axis is horizontal, offset outward by the clearance,
+//! made of 12 convex prisms (one per star edge: the wedge between two star vertices, outside the
+//! edge, inside the wall's rectangle).
+
+use std::f32::consts::{FRAC_PI_3, FRAC_PI_6};
+
+use rapier3d::math::{Pose, Vector};
+use rapier3d::prelude::SharedShape;
+
+/// Handle half-extents, mm.
+pub const HANDLE_HALF: [f32; 3] = [40.0, 10.0, 10.0];
+/// Length of the star tip, mm.
+pub const TIP_LENGTH: f32 = 35.0;
+/// Radius of the star's points, mm.
+pub const STAR_POINT_RADIUS: f32 = 8.0;
+/// Radius of the star's valleys, mm.
+pub const STAR_VALLEY_RADIUS: f32 = 5.0;
+/// Chamfer at the tip's end, mm.
+pub const TIP_CHAMFER: f32 = 1.0;
+/// Where the tip's end face lies on the peg's x axis, mm.
+pub const TIP_END_X: f32 = HANDLE_HALF[0] + TIP_LENGTH;
+/// Radial clearance between the tip and the hole, mm.
+pub const HOLE_CLEARANCE: f32 = 1.0;
+/// Depth of the hole (thickness of the socket wall), mm.
+pub const HOLE_DEPTH: f32 = 30.0;
+
+/// A point of the star outline at `radius` and `angle` (from the +y axis towards +z), as (y, z).
+fn star_vertex(radius: f32, angle: f32) -> (f32, f32) {
+    (radius * angle.cos(), radius * angle.sin())
+}
+
+/// The star outline: 12 vertices alternating point (even index) and valley (odd), as (y, z).
+pub fn star_outline(point_radius: f32, valley_radius: f32) -> [(f32, f32); 12] {
+    std::array::from_fn(|i| {
+        let radius = if i % 2 == 0 { point_radius } else { valley_radius };
+        star_vertex(radius, i as f32 * FRAC_PI_6)
+    })
+}
+
+/// The peg as a compound: the handle and seven convex hulls for the tip (a hexagonal core and
+/// six point prisms), each with the chamfer at its end.
+pub fn peg_shapes() -> Vec<(Pose, SharedShape)> {
+    let mut shapes = vec![(Pose::IDENTITY, SharedShape::cuboid(HANDLE_HALF[0], HANDLE_HALF[1], HANDLE_HALF[2]))];
+    let x0 = HANDLE_HALF[0];
+    let x1 = TIP_END_X - TIP_CHAMFER;
+    let x2 = TIP_END_X;
+    // A cross-section polygon extruded from x0 to x1 and shrunk by the chamfer from x1 to x2.
+    let prism = |polygon: &[(f32, f32)]| {
+        let shrink = |(y, z): (f32, f32)| {
+            let r = (y * y + z * z).sqrt().max(1e-6);
+            let k = ((r - TIP_CHAMFER) / r).max(0.0);
+            (y * k, z * k)
+        };
+        let mut points = Vec::with_capacity(polygon.len() * 3);
+        for &(y, z) in polygon {
+            let (ys, zs) = shrink((y, z));
+            points.extend([Vector::new(x0, y, z), Vector::new(x1, y, z), Vector::new(x2, ys, zs)]);
+        }
+        SharedShape::convex_hull(&points).expect("the star prisms are non-degenerate")
+    };
+    let outline = star_outline(STAR_POINT_RADIUS, STAR_VALLEY_RADIUS);
+    let core: Vec<(f32, f32)> = outline.iter().skip(1).step_by(2).copied().collect();
+    shapes.push((Pose::IDENTITY, prism(&core)));
+    for k in 0..6 {
+        let point = outline[2 * k];
+        let before = outline[(2 * k + 11) % 12];
+        let after = outline[2 * k + 1];
+        shapes.push((Pose::IDENTITY, prism(&[before, point, after])));
+    }
+    shapes
+}
+
+/// The wall around the hole as 12 convex prisms, in the hole frame: hole axis along +y (depth
+/// from 0 at the front face to `HOLE_DEPTH`), the star in the x–z plane with its points at
+/// k·60° from +x towards +z, the wall spanning `x_range` × `z_range` around the hole centre.
+pub fn socket_shapes(x_range: [f32; 2], z_range: [f32; 2]) -> Vec<(Pose, SharedShape)> {
+    // Hole outline (clearance added), as (x, z) with points at k·60° from +x.
+    let outline: [(f32, f32); 12] = std::array::from_fn(|i| {
+        let radius = if i % 2 == 0 { STAR_POINT_RADIUS + HOLE_CLEARANCE } else { STAR_VALLEY_RADIUS + HOLE_CLEARANCE };
+        let a = i as f32 * FRAC_PI_6;
+        (radius * a.cos(), radius * a.sin())
+    });
+    let rectangle =
+        [(x_range[0], z_range[0]), (x_range[1], z_range[0]), (x_range[1], z_range[1]), (x_range[0], z_range[1])];
+    let mut shapes = Vec::with_capacity(12);
+    for i in 0..12 {
+        let a = outline[i];
+        let b = outline[(i + 1) % 12];
+        // The wedge between the rays through a and b, clipped to the rectangle, minus the star.
+        let far = 1e4;
+        let ray = |p: (f32, f32)| {
+            let n = (p.0 * p.0 + p.1 * p.1).sqrt();
+            (p.0 / n * far, p.1 / n * far)
+        };
+        let wedge = [a, ray(a), ray(b), b];
+        let polygon = clip_convex(&wedge, &rectangle);
+        let mut points = Vec::with_capacity(polygon.len() * 2);
+        for &(x, z) in &polygon {
+            points.push(Vector::new(x, 0.0, z));
+            points.push(Vector::new(x, HOLE_DEPTH, z));
+        }
+        shapes.push((Pose::IDENTITY, SharedShape::convex_hull(&points).expect("wall prisms are non-degenerate")));
+    }
+    shapes
+}
+
+/// Sutherland–Hodgman: the part of convex polygon `subject` inside convex polygon `clip` (both
+/// counter-clockwise).
+fn clip_convex(subject: &[(f32, f32)], clip: &[(f32, f32)]) -> Vec<(f32, f32)> {
+    let mut out = subject.to_vec();
+    for i in 0..clip.len() {
+        let (a, b) = (clip[i], clip[(i + 1) % clip.len()]);
+        let inside = |p: (f32, f32)| (b.0 - a.0) * (p.1 - a.1) - (b.1 - a.1) * (p.0 - a.0) >= 0.0;
+        let cross = |p: (f32, f32), q: (f32, f32)| {
+            let (dx, dy) = (q.0 - p.0, q.1 - p.1);
+            let (ex, ey) = (b.0 - a.0, b.1 - a.1);
+            let t = (ex * (a.1 - p.1) - ey * (a.0 - p.0)) / (ex * dy - ey * dx);
+            (p.0 + t * dx, p.1 + t * dy)
+        };
+        let input = std::mem::take(&mut out);
+        for j in 0..input.len() {
+            let (p, q) = (input[j], input[(j + 1) % input.len()]);
+            match (inside(p), inside(q)) {
+                (true, true) => out.push(q),
+                (true, false) => out.push(cross(p, q)),
+                (false, true) => {
+                    out.push(cross(p, q));
+                    out.push(q);
+                }
+                (false, false) => {}
+            }
+        }
+    }
+    out
+}
+
+/// The peg's centre of mass in the peg frame, mm: on the long axis, towards the tip.
+pub fn peg_center_of_mass() -> f32 {
+    let (moment, volume) = peg_shapes().iter().fold((0.0, 0.0), |(m, v), (_, s)| {
+        let props = s.mass_properties(1.0);
+        (m + props.local_com.x * props.mass(), v + props.mass())
+    });
+    moment / volume
+}
+
+/// Angle between two neighbouring star points.
+pub const STAR_PITCH: f32 = FRAC_PI_3;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clipping_a_wedge_to_a_square() {
+        let square = [(-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0)];
+        let wedge = [(1.0, 0.0), (100.0, 0.0), (100.0, 100.0), (1.0, 1.0)];
+        let p = clip_convex(&wedge, &square);
+        let area: f32 =
+            (0..p.len()).map(|i| p[i].0 * p[(i + 1) % p.len()].1 - p[(i + 1) % p.len()].0 * p[i].1).sum::<f32>() / 2.0;
+        // The quadrilateral (1,0)-(10,0)-(10,10)-(1,1) by the shoelace formula.
+        assert!((area - 49.5).abs() < 1e-3, "{area}");
+        assert!(p.iter().all(|&(x, z)| x.abs() <= 10.0 + 1e-4 && z.abs() <= 10.0 + 1e-4));
+    }
+
+    #[test]
+    fn peg_volume_matches_its_dimensions() {
+        let handle = 80.0 * 20.0 * 20.0;
+        // Star area: 12 triangles between centre, point and valley.
+        let tri = 0.5 * STAR_POINT_RADIUS * STAR_VALLEY_RADIUS * (FRAC_PI_6).sin();
+        let tip = 12.0 * tri * TIP_LENGTH;
+        let volume: f32 = peg_shapes().iter().map(|(_, s)| s.mass_properties(1.0).mass()).sum();
+        assert!((volume - handle - tip).abs() / (handle + tip) < 0.01, "{volume} vs {}", handle + tip);
+    }
+}

@@ -1,0 +1,163 @@
+//! The 2F-85's drive and readings, and the wrist wrench from the palm's fixed joint.
+//!
+//! Like the real gripper, the drive follows a position request with a force limit: the velocity
+//! command moves the requested opening (at most the stroke speed), which is kept within a few
+//! millimetres of the actual opening so a blocked close squeezes at the force limit without
+//! winding up. Both fingers push with the same force limit, so on an object their forces cancel
+//! and the pair stays put. Object detection: the fingers stopped on something before closing
+//! fully, squeezing.
+
+use protocol::can::CommandMode;
+use rapier3d::prelude::*;
+
+use crate::world::{Bodies, MM, gripper_geometry as g};
+
+/// Finger angle at full closure, rad (the 2F-85 driver joint's range).
+pub const MAX_ANGLE: f64 = 0.8;
+/// The stroke, m.
+pub const STROKE: f64 = g::STROKE as f64 / MM;
+
+/// How far the requested opening may lead the actual one, m.
+const WINDUP: f64 = 0.002;
+/// Gain from finger position error to finger velocity target, 1/s: the fingers reach their
+/// request within a few physics steps (the request itself moves at most at the stroke speed),
+/// and a finger blocked by the windup's 1 mm asks for 4 m/s, so its motor saturates at the force
+/// limit. (With a gentle gain the motor and the soft contact settle at a fraction of the limit.)
+const POSITION_GAIN: f64 = 4000.0;
+/// How rigidly the joint motors track their velocity targets (force-based damping, kg/s inside
+/// the world): far above the fingers' mass per substep, so a blocked finger's motor saturates at
+/// its force limit. (Acceleration-based motors scale the force limit by the mass.)
+const MOTOR_DAMPING: f32 = 1.0e6;
+/// Time constant of the finger velocity's low-pass filter, s.
+const RATE_FILTER: f64 = 0.01;
+
+/// The opening (m) of a finger angle (rad): linear over the stroke.
+pub fn opening_of_angle(angle: f64) -> f64 {
+    STROKE * (1.0 - angle / MAX_ANGLE)
+}
+
+/// The finger angle (rad) of an opening (m).
+pub fn angle_of_opening(opening: f64) -> f64 {
+    MAX_ANGLE * (1.0 - opening / STROKE)
+}
+
+/// What the gripper has been told to do.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GripperCommand {
+    /// Finger velocity, rad/s (positive closes).
+    pub velocity: f64,
+    /// Grip force limit, N.
+    pub force_limit: f64,
+    /// Track the velocity, or hold the current request.
+    pub mode: CommandMode,
+}
+
+/// What the gripper reports.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GripperReading {
+    /// Finger angle, rad (0 open).
+    pub angle: f64,
+    /// Finger velocity, rad/s (positive closes).
+    pub velocity: f64,
+    /// Squeeze force, N.
+    pub force: f64,
+    /// The fingers stopped on an object before closing fully.
+    pub object_detected: bool,
+    /// The fingers are moving.
+    pub moving: bool,
+}
+
+/// The gripper's drive state.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct GripperDrive {
+    pub command: GripperCommand,
+    /// Requested opening, m.
+    request: f64,
+    /// Measured opening, m, and its rate, m/s.
+    opening: f64,
+    opening_rate: f64,
+    force: f64,
+    max_stroke_speed: f64,
+}
+
+impl GripperDrive {
+    pub(crate) fn new(default_force: f64, max_stroke_speed: f64) -> Self {
+        Self {
+            command: GripperCommand { velocity: 0.0, force_limit: default_force, mode: CommandMode::Hold },
+            request: STROKE,
+            opening: STROKE,
+            opening_rate: 0.0,
+            force: 0.0,
+            max_stroke_speed,
+        }
+    }
+
+    /// Finger coordinates (mm, 0 = open, negative = closed) of both fingers.
+    fn coordinates(world: &PhysicsWorld, bodies: &Bodies) -> [f64; 2] {
+        let palm = world.bodies[bodies.palm].position();
+        let coordinate = |i: usize, side: f64| {
+            side * f64::from(palm.inverse_transform_point(world.bodies[bodies.fingers[i]].translation()).y)
+        };
+        [coordinate(0, -1.0), coordinate(1, 1.0)]
+    }
+
+    /// Sets the finger motors for the next physics step of length `dt`.
+    pub(crate) fn drive(&mut self, world: &mut PhysicsWorld, bodies: &Bodies, dt: f64) {
+        let c = &self.command;
+        if c.mode == CommandMode::Velocity {
+            let rate = (-c.velocity * STROKE / MAX_ANGLE).clamp(-self.max_stroke_speed, self.max_stroke_speed);
+            self.request += rate * dt;
+        }
+        self.request = self.request.clamp(0.0, STROKE).clamp(self.opening - WINDUP, self.opening + WINDUP);
+        // Each finger: a rigid velocity motor with the force limit, its target from the position
+        // error (mm and mm/s inside the world). Blocked on the peg, both saturate at the same
+        // limit, so the squeeze is the limit and the forces on the peg cancel.
+        let target = (self.request * MM - f64::from(g::STROKE)) / 2.0;
+        let limit = (c.force_limit.clamp(0.0, 235.0) * MM) as f32;
+        for (joint, coordinate) in bodies.finger_joints.iter().zip(Self::coordinates(world, bodies)) {
+            if let Some(j) = world.impulse_joints.get_mut(*joint, true) {
+                j.data.set_motor_model(JointAxis::LinX, MotorModel::ForceBased);
+                j.data.set_motor_velocity(
+                    JointAxis::LinX,
+                    (POSITION_GAIN * (target - coordinate)) as f32,
+                    MOTOR_DAMPING,
+                );
+                j.data.set_motor_max_force(JointAxis::LinX, limit);
+            }
+        }
+    }
+
+    /// Reads the fingers after a physics step of length `dt` with `substeps` solver substeps.
+    pub(crate) fn measure(&mut self, world: &PhysicsWorld, bodies: &Bodies, dt: f64, substeps: f64) {
+        let [a, b] = Self::coordinates(world, bodies);
+        let opening = (f64::from(g::STROKE) + a + b) / MM;
+        // Low-pass the rate (10 ms): contact jitter moves the pads by micrometres every step.
+        let raw_rate = (opening - self.opening) / dt;
+        self.opening_rate += (raw_rate - self.opening_rate) * (dt / RATE_FILTER).min(1.0);
+        self.opening = opening;
+        // The motors' impulses in the last substep, as a force (positive closes).
+        let force = |joint| {
+            world
+                .impulse_joints
+                .get(joint)
+                .and_then(|j| j.data.motor(JointAxis::LinX))
+                .map_or(0.0, |m| f64::from(m.impulse))
+        };
+        let [a, b] = bodies.finger_joints.map(force);
+        self.force = 0.5 * (a + b) * substeps / dt / MM;
+    }
+
+    /// The gripper's report.
+    pub(crate) fn reading(&self) -> GripperReading {
+        let opening_commanded = self.command.mode == CommandMode::Velocity && self.command.velocity < 0.0;
+        let stalled = self.opening_rate.abs() < 0.005;
+        let squeezing = self.force > 0.5 * self.command.force_limit.max(1.0);
+        GripperReading {
+            angle: angle_of_opening(self.opening),
+            velocity: -self.opening_rate * MAX_ANGLE / STROKE,
+            force: self.force.max(0.0),
+            object_detected: !opening_commanded && stalled && squeezing && self.opening > 0.001,
+            moving: !stalled,
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! CAN nodes (to be written).

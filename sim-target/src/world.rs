@@ -1,0 +1,271 @@
+//! The Rapier boundary: building the physics world of the cell, in millimetres.
+//!
+//! Inside the world lengths are millimetres, masses kilograms, so forces are kg·mm/s² (mN) and
+//! torques kg·mm²/s² (µN·m); everything outside this module and `gripper` is SI.
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use rapier3d::math::{Pose, Rotation, Vector};
+use rapier3d::prelude::*;
+
+use crate::arm::{ArmModel, Primitive};
+use crate::config::CellConfig;
+use crate::geometry;
+
+/// Millimetres per metre.
+pub(crate) const MM: f64 = 1000.0;
+
+/// A world-frame vector into the simulation.
+pub(crate) fn to_sim(v: &Vector3<f64>) -> Vector {
+    Vector::new((v.x * MM) as f32, (v.y * MM) as f32, (v.z * MM) as f32)
+}
+
+/// A simulation vector out to the world frame, m.
+pub(crate) fn to_si(v: Vector) -> Vector3<f64> {
+    Vector3::new(f64::from(v.x), f64::from(v.y), f64::from(v.z)) / MM
+}
+
+/// A pose into the simulation.
+pub(crate) fn to_sim_pose(p: &Isometry3<f64>) -> Pose {
+    let q = p.rotation.quaternion();
+    Pose::from_parts(
+        to_sim(&p.translation.vector),
+        Rotation::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32).normalize(),
+    )
+}
+
+/// A simulation pose out to the world frame.
+pub(crate) fn to_si_pose(p: &Pose) -> Isometry3<f64> {
+    let r = p.rotation;
+    Isometry3::from_parts(
+        Translation3::from(to_si(p.translation)),
+        UnitQuaternion::from_quaternion(Quaternion::new(
+            f64::from(r.w),
+            f64::from(r.x),
+            f64::from(r.y),
+            f64::from(r.z),
+        )),
+    )
+}
+
+/// Collision groups: the arm touches only the peg; the gripper touches the peg and the fixed
+/// scenery; the peg touches everything.
+mod groups {
+    use rapier3d::prelude::{Group, InteractionGroups, InteractionTestMode};
+
+    const STATIC: Group = Group::GROUP_1;
+    const ARM: Group = Group::GROUP_2;
+    const GRIPPER: Group = Group::GROUP_3;
+    const PEG: Group = Group::GROUP_4;
+
+    pub const SCENERY: InteractionGroups = InteractionGroups::new(STATIC, PEG.union(GRIPPER), InteractionTestMode::And);
+    pub const ARM_LINKS: InteractionGroups = InteractionGroups::new(ARM, PEG, InteractionTestMode::And);
+    pub const GRIPPER_PARTS: InteractionGroups =
+        InteractionGroups::new(GRIPPER, PEG.union(STATIC), InteractionTestMode::And);
+    pub const PEG_BODY: InteractionGroups = InteractionGroups::new(PEG, Group::ALL, InteractionTestMode::And);
+}
+
+/// The 2F-85's simplified geometry in the sensor frame (z along the approach), mm.
+pub(crate) mod gripper_geometry {
+    /// Full stroke: the largest opening between the pads.
+    pub const STROKE: f32 = 85.0;
+    /// Pad thickness.
+    pub const PAD_THICKNESS: f32 = 8.0;
+    /// Half-width of a pad along the sensor's x axis.
+    pub const PAD_HALF_WIDTH: f32 = 11.0;
+    /// The pinch point's distance from the sensor frame along z.
+    pub const PINCH_Z: f32 = 155.8;
+    /// Half-length of the pads along z around the pinch point.
+    pub const PAD_HALF_LENGTH: f32 = 18.75;
+    /// Where the fingers start along z (below the palm).
+    pub const FINGER_TOP_Z: f32 = 105.0;
+    /// Palm box: half-extents and centre along z.
+    pub const PALM_HALF: [f32; 3] = [30.0, 45.0, 47.5];
+    /// Centre of the palm box along z.
+    pub const PALM_CENTRE_Z: f32 = 58.3;
+    /// Mass of the palm (the 2F-85 minus its fingers), kg.
+    pub const PALM_MASS: f32 = 0.825;
+}
+
+/// Precomputed shapes, shared by every world the cell builds.
+pub(crate) struct Shapes {
+    peg: SharedShape,
+    socket: SharedShape,
+}
+
+impl Shapes {
+    pub(crate) fn new() -> Self {
+        let socket = geometry::socket_shapes([-70.0, 70.0], [-190.0, 70.0]);
+        Self { peg: SharedShape::compound(geometry::peg_shapes()), socket: SharedShape::compound(socket) }
+    }
+}
+
+/// Handles of the bodies the cell drives and reads.
+pub(crate) struct Bodies {
+    /// The kinematic bodies of the arm: the index of the link each one follows, and its handle.
+    pub links: Vec<(usize, RigidBodyHandle)>,
+    /// The gripper's palm.
+    pub palm: RigidBodyHandle,
+    /// The fingers: [0] mirrors [1], which is force-limited.
+    pub fingers: [RigidBodyHandle; 2],
+    /// Prismatic joints palm → finger.
+    pub finger_joints: [ImpulseJointHandle; 2],
+    /// Fixed joint wrist link → palm at the sensor frame: its impulses are the wrist wrench.
+    pub wrist: ImpulseJointHandle,
+    /// The peg.
+    pub peg: RigidBodyHandle,
+}
+
+fn integration_parameters(config: &CellConfig) -> IntegrationParameters {
+    let p = &config.physics;
+    let mut ip = IntegrationParameters::default();
+    ip.dt = p.dt as f32;
+    ip.length_unit = MM as f32;
+    ip.num_solver_iterations = p.solver_iterations as usize;
+    ip.contact_softness = SpringCoefficients::new(p.contact_frequency as f32, 10.0);
+    ip.static_contact_softness = SpringCoefficients::new(p.static_contact_frequency as f32, 10.0);
+    ip.normalized_prediction_distance = p.prediction_distance as f32;
+    // Stale recycled contacts give phantom kN forces during insertion (DESIGN §7).
+    ip.contact_recycling = false;
+    // Friction in both passes: otherwise a held peg creeps out of the grasp (~0.2 mm/s).
+    ip.friction_in_bias_pass = true;
+    // Per-point friction: the simplified model lets a held peg pitch about the pads' axis.
+    ip.friction_model = FrictionModel::Coulomb;
+    ip
+}
+
+fn primitive_collider(pose: &Isometry3<f64>, primitive: Primitive) -> ColliderBuilder {
+    let local = to_sim_pose(pose);
+    let builder = match primitive {
+        Primitive::Sphere { radius } => ColliderBuilder::ball((radius * MM) as f32).position(local),
+        // Rapier's cylinders run along y, URDF's along z.
+        Primitive::Cylinder { radius, length } => {
+            ColliderBuilder::cylinder((length * MM / 2.0) as f32, (radius * MM) as f32)
+                .position(local * Pose::from_rotation(Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)))
+        }
+    };
+    builder.collision_groups(groups::ARM_LINKS)
+}
+
+/// Builds the whole cell: scenery, arm at `link_poses`, gripper open, peg at `peg_pose`.
+pub(crate) fn build(
+    config: &CellConfig,
+    model: &ArmModel,
+    shapes: &Shapes,
+    link_poses: &[Isometry3<f64>],
+    peg_pose: &Isometry3<f64>,
+) -> (PhysicsWorld, Bodies) {
+    let mut w = PhysicsWorld::new();
+    w.gravity = Vector::new(0.0, 0.0, -9810.0);
+    w.integration_parameters = integration_parameters(config);
+    let layout = &config.layout;
+
+    // Table (top at z = 0), basket floor and slopes, socket.
+    let scenery = w.insert_body(RigidBodyBuilder::fixed());
+    let fixed = |b: ColliderBuilder| b.collision_groups(groups::SCENERY).friction(0.6);
+    w.insert_collider(
+        fixed(ColliderBuilder::cuboid(1500.0, 1500.0, 50.0).translation(Vector::new(0.0, 0.0, -50.0))),
+        Some(scenery),
+    );
+    let floor = to_sim(&Vector3::from(layout.basket_floor));
+    let half = (layout.basket_half_size * MM) as f32;
+    w.insert_collider(
+        fixed(ColliderBuilder::cuboid(half, half, floor.z / 2.0).translation(Vector::new(
+            floor.x,
+            floor.y,
+            floor.z / 2.0,
+        ))),
+        Some(scenery),
+    );
+    let rise = (layout.slope_height * MM) as f32;
+    let thickness = 10.0;
+    let slope_half_len = rise * std::f32::consts::SQRT_2 / 2.0;
+    for k in 0..4 {
+        // A plate whose top face rises at 45° from the floor's edge, outwards.
+        let yaw = k as f32 * std::f32::consts::FRAC_PI_2;
+        let out = Vector::new(yaw.cos(), yaw.sin(), 0.0);
+        let tilt = Rotation::from_axis_angle(Vector::new(-yaw.sin(), yaw.cos(), 0.0), -std::f32::consts::FRAC_PI_4);
+        let along = tilt * out;
+        let normal = tilt * Vector::Z;
+        let centre = floor + out * half + along * slope_half_len - normal * (thickness / 2.0);
+        let rotation = tilt * Rotation::from_rotation_z(yaw);
+        w.insert_collider(
+            fixed(ColliderBuilder::cuboid(slope_half_len, half + rise + thickness, thickness / 2.0))
+                .position(Pose::from_parts(centre, rotation)),
+            Some(scenery),
+        );
+    }
+    let hole = to_sim(&Vector3::from(layout.hole_entrance));
+    w.insert_collider(fixed(ColliderBuilder::new(shapes.socket.clone()).translation(hole)), Some(scenery));
+
+    // Arm links: one kinematic body per moving link (and the base), carrying its fixed children
+    // up to the sensor; the gripper past the sensor is built below.
+    let mut link_bodies = Vec::new();
+    let mut carrier = 0;
+    let mut wrist_body = None;
+    for (i, link) in model.links.iter().enumerate().take(model.sensor_link + 1) {
+        if i == 0 || link.joint.is_some() {
+            carrier = i;
+            let body = w.insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_sim_pose(&link_poses[i])));
+            link_bodies.push((i, body));
+        }
+        let body = link_bodies.last().map(|&(_, b)| b).expect("the base link has a body");
+        let relative = link_poses[carrier].inverse() * link_poses[i];
+        for (pose, primitive) in &link.collisions {
+            w.insert_collider(primitive_collider(&(relative * pose), *primitive), Some(body));
+        }
+        if i == model.sensor_link {
+            wrist_body = Some((body, relative));
+        }
+    }
+    let (wrist_body, sensor_in_wrist) = wrist_body.expect("the chain reaches the sensor");
+
+    // Gripper: palm on a fixed joint at the sensor frame, two fingers on prismatic joints.
+    use gripper_geometry as g;
+    let sensor = to_sim_pose(&link_poses[model.sensor_link]);
+    let palm_volume = 8.0 * g::PALM_HALF[0] * g::PALM_HALF[1] * g::PALM_HALF[2];
+    let palm = w
+        .insert(
+            RigidBodyBuilder::dynamic().pose(sensor),
+            ColliderBuilder::cuboid(g::PALM_HALF[0], g::PALM_HALF[1], g::PALM_HALF[2])
+                .translation(Vector::new(0.0, 0.0, g::PALM_CENTRE_Z))
+                .density(g::PALM_MASS / palm_volume)
+                .collision_groups(groups::GRIPPER_PARTS),
+        )
+        .0;
+    let anchor = to_sim_pose(&sensor_in_wrist);
+    let wrist = w.insert_impulse_joint(wrist_body, palm, FixedJointBuilder::new().local_frame1(anchor).build());
+    let finger_half_len = (g::PINCH_Z + g::PAD_HALF_LENGTH - g::FINGER_TOP_Z) / 2.0;
+    let finger_centre_z = g::FINGER_TOP_Z + finger_half_len;
+    let mut fingers = [palm; 2];
+    let mut finger_joints = [wrist; 2];
+    for (i, side) in [-1.0f32, 1.0].into_iter().enumerate() {
+        let y = side * (g::STROKE / 2.0 + g::PAD_THICKNESS / 2.0);
+        let finger = w
+            .insert(
+                RigidBodyBuilder::dynamic().pose(sensor),
+                ColliderBuilder::cuboid(g::PAD_HALF_WIDTH, g::PAD_THICKNESS / 2.0, finger_half_len)
+                    .translation(Vector::new(0.0, y, finger_centre_z))
+                    .mass(config.gripper.finger_mass as f32)
+                    .friction(config.gripper.pad_friction as f32)
+                    .collision_groups(groups::GRIPPER_PARTS),
+            )
+            .0;
+        // Coordinate 0 = open; closing moves each finger inwards by up to half the stroke.
+        let joint = PrismaticJointBuilder::new(Vector::new(0.0, side, 0.0)).limits([-g::STROKE / 2.0, 0.0]).build();
+        finger_joints[i] = w.insert_impulse_joint(palm, finger, joint);
+        fingers[i] = finger;
+    }
+
+    let peg_config = &config.peg;
+    let peg = w
+        .insert(
+            RigidBodyBuilder::dynamic().pose(to_sim_pose(peg_pose)).ccd_enabled(true),
+            ColliderBuilder::new(shapes.peg.clone())
+                .density((peg_config.density / MM.powi(3)) as f32)
+                .friction(peg_config.friction as f32)
+                .restitution(peg_config.restitution as f32)
+                .collision_groups(groups::PEG_BODY),
+        )
+        .0;
+    (w, Bodies { links: link_bodies, palm, fingers, finger_joints, wrist, peg })
+}

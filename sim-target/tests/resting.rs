@@ -1,0 +1,52 @@
+//! Resets, a resting peg and the zeroed wrist sensor.
+
+mod common;
+
+use nalgebra::Vector3;
+use protocol::link::OrientationRequest;
+use sim_target::{CellCommand, ResetOptions, TipOrientation};
+
+#[test]
+fn reset_statistics_balance_both_orientations() {
+    let mut cell = common::cell();
+    let mut right = 0;
+    for seed in 0..200 {
+        cell.reset(seed, &ResetOptions::default());
+        let peg = cell.peg_pose();
+        let floor = Vector3::from(cell.config().layout.basket_floor);
+        assert!(
+            (peg.translation.vector.z - floor.z - 0.010).abs() < 5e-4,
+            "seed {seed}: peg at {}",
+            peg.translation.vector
+        );
+        if cell.tip_orientation() == TipOrientation::Right {
+            right += 1;
+        }
+    }
+    assert!((80..=120).contains(&right), "{right} of 200 right");
+    for (request, expected) in
+        [(OrientationRequest::Right, TipOrientation::Right), (OrientationRequest::Wrong, TipOrientation::Wrong)]
+    {
+        for seed in 0..20 {
+            cell.reset(seed, &ResetOptions { orientation: request, ..ResetOptions::default() });
+            assert_eq!(cell.tip_orientation(), expected, "seed {seed}");
+        }
+    }
+}
+
+#[test]
+fn resting_peg_stays_put_and_the_sensor_reads_zero() {
+    let mut cell = common::cell();
+    cell.reset(7, &ResetOptions::default());
+    let start = cell.peg_pose();
+    cell.apply(&CellCommand::hold(40.0));
+    let mut worst_force: f64 = 0.0;
+    for _ in 0..200 {
+        cell.step_tick();
+        let s = cell.state();
+        worst_force = worst_force.max(s.wrench.force.iter().map(|f| f.abs()).fold(0.0, f64::max));
+    }
+    let drift = (cell.peg_pose().translation.vector - start.translation.vector).norm();
+    assert!(drift <= 1e-4, "drift {drift} m");
+    assert!(worst_force < 0.05, "sensor reads {worst_force} N in free air");
+}

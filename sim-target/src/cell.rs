@@ -234,11 +234,31 @@ impl Cell {
             self.world.bodies[body].set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
         }
         self.gripper.drive(&mut self.world, &self.bodies, dt);
+        let iterations = if self.interacting() {
+            self.config.physics.solver_iterations
+        } else {
+            self.config.physics.idle_solver_iterations
+        };
+        self.world.integration_parameters.num_solver_iterations = iterations as usize;
         self.world.step();
-        let substeps = f64::from(self.config.physics.solver_iterations);
+        let substeps = f64::from(iterations);
         self.gripper.measure(&self.world, &self.bodies, dt, substeps);
         self.sample_wrist(dt, substeps);
         self.time += dt;
+    }
+
+    /// Whether anything needs the full solver: the gripper touches something, or the peg moves.
+    fn interacting(&self) -> bool {
+        let w = &self.world;
+        let touching = [self.bodies.palm, self.bodies.fingers[0], self.bodies.fingers[1]].iter().any(|b| {
+            w.bodies[*b]
+                .colliders()
+                .iter()
+                .any(|c| w.narrow_phase.contact_pairs_with(*c).any(|p| p.has_any_active_contact()))
+        });
+        let peg = &w.bodies[self.bodies.peg];
+        // 1 mm/s and 0.05 rad/s, in the world's millimetres.
+        touching || peg.linvel().length() > 1.0 || peg.angvel().length() > 0.05
     }
 
     /// Reads the palm's fixed joint: the load the tool puts on the sensor, in the sensor frame.

@@ -43,13 +43,18 @@ pub struct PhysicsConfig {
     pub dt: f64,
     /// Physics steps per control tick (100 × 0.5 ms = 50 ms).
     pub steps_per_tick: u32,
-    /// Solver substeps per physics step.
+    /// Solver substeps per physics step while the gripper touches something or the peg moves
+    /// (6: fewer let a held peg pitch in the grasp).
     pub solver_iterations: u32,
+    /// Solver substeps per physics step while nothing interacts (the arm moving in free air over
+    /// a resting peg).
+    pub idle_solver_iterations: u32,
     /// Natural frequency of contacts between moving bodies, Hz.
     pub contact_frequency: f64,
     /// Natural frequency of contacts with fixed bodies, Hz.
     pub static_contact_frequency: f64,
-    /// Distance below which contacts are predicted, m.
+    /// Distance below which contacts are predicted, m (0.5 mm: the hole's 1 mm clearance must not
+    /// make every wall of the socket a contact).
     pub prediction_distance: f64,
 }
 
@@ -59,9 +64,10 @@ impl Default for PhysicsConfig {
             dt: 0.0005,
             steps_per_tick: 100,
             solver_iterations: 6,
+            idle_solver_iterations: 2,
             contact_frequency: 300.0,
             static_contact_frequency: 600.0,
-            prediction_distance: 0.002,
+            prediction_distance: 0.0005,
         }
     }
 }
@@ -191,8 +197,11 @@ impl CellConfig {
                 return Err(Error::Config(format!("{name} must be a positive number, got {v}")));
             }
         }
-        if self.physics.steps_per_tick == 0 || self.physics.solver_iterations == 0 {
-            return Err(Error::Config("physics.steps_per_tick and solver_iterations must be at least 1".into()));
+        if self.physics.steps_per_tick == 0
+            || self.physics.solver_iterations == 0
+            || self.physics.idle_solver_iterations == 0
+        {
+            return Err(Error::Config("physics.steps_per_tick and the solver iterations must be at least 1".into()));
         }
         if !(20.0..=235.0).contains(&self.gripper.default_force) {
             return Err(Error::Config("gripper.default_force must be within 20–235 N".into()));

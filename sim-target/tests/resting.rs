@@ -50,3 +50,25 @@ fn resting_peg_stays_put_and_the_sensor_reads_zero() {
     assert!(drift <= 1e-4, "drift {drift} m");
     assert!(worst_force < 0.05, "sensor reads {worst_force} N in free air");
 }
+
+#[test]
+fn sensor_noise_has_the_datasheet_spread() {
+    let mut config = sim_target::CellConfig::default();
+    config.sensor.noise = true;
+    let mut cell = sim_target::Cell::new(config).unwrap();
+    cell.apply(&CellCommand::hold(40.0));
+    cell.step_tick();
+    let samples: Vec<_> = (0..4000).map(|_| cell.state().wrench).collect();
+    let std = |f: &dyn Fn(&sim_target::Wrench) -> f64| {
+        let mean = samples.iter().map(f).sum::<f64>() / samples.len() as f64;
+        (samples.iter().map(|w| (f(w) - mean).powi(2)).sum::<f64>() / samples.len() as f64).sqrt()
+    };
+    for (i, expected) in [1.2, 1.2, 0.5].into_iter().enumerate() {
+        let s = std(&|w| w.force[i]);
+        assert!((s - expected).abs() < 0.1 * expected, "force axis {i}: σ = {s}");
+    }
+    for (i, expected) in [0.02, 0.02, 0.12].into_iter().enumerate() {
+        let s = std(&|w| w.torque[i]);
+        assert!((s - expected).abs() < 0.1 * expected, "torque axis {i}: σ = {s}");
+    }
+}

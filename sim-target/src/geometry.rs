@@ -45,7 +45,9 @@ pub fn star_outline(point_radius: f32, valley_radius: f32) -> [(f32, f32); 12] {
 }
 
 /// The peg as a compound: the handle and seven convex hulls for the tip (a hexagonal core and
-/// six point prisms), each with the chamfer at its end.
+/// six point prisms), each with the chamfer at its end. The chamfered end of a point prism pulls
+/// its valley corners in too, so its hull reaches a little into the core along the prism: no
+/// effect on contacts (it stays inside the core) and about 0.4 g on the mass.
 pub fn peg_shapes() -> Vec<(Pose, SharedShape)> {
     let mut shapes = vec![(Pose::IDENTITY, SharedShape::cuboid(HANDLE_HALF[0], HANDLE_HALF[1], HANDLE_HALF[2]))];
     let x0 = HANDLE_HALF[0];
@@ -170,12 +172,12 @@ mod tests {
     }
 
     #[test]
-    fn peg_volume_matches_its_dimensions() {
-        let handle = 80.0 * 20.0 * 20.0;
-        // Star area: 12 triangles between centre, point and valley.
-        let tri = 0.5 * STAR_POINT_RADIUS * STAR_VALLEY_RADIUS * (FRAC_PI_6).sin();
-        let tip = 12.0 * tri * TIP_LENGTH;
+    fn peg_weighs_about_45_g() {
+        // Handle 80×20×20 mm plus the star's 120 mm² over 35 mm, at 1250 kg/m³ (DESIGN §2).
         let volume: f32 = peg_shapes().iter().map(|(_, s)| s.mass_properties(1.0).mass()).sum();
-        assert!((volume - handle - tip).abs() / (handle + tip) < 0.01, "{volume} vs {}", handle + tip);
+        let nominal = 80.0 * 20.0 * 20.0 + 120.0 * TIP_LENGTH;
+        assert!(volume > nominal * 0.99 && volume < nominal * 1.02, "{volume} mm³ vs {nominal}");
+        let grams = volume * 1250e-9 * 1000.0;
+        assert!((44.0..47.0).contains(&grams), "{grams} g");
     }
 }

@@ -1,1 +1,14 @@
-//! offboard (to be built).
+//! Everything above the controller: rewards, the scripted expert, the wiring of cell,
+//! controller and policy, and (in `bin/peg.rs`) the command line.
+
+mod error;
+pub mod expert;
+pub mod frames;
+pub mod policy;
+pub mod pose;
+pub mod recording;
+pub mod report;
+pub mod rewards;
+pub mod rig;
+
+pub use error::Error;

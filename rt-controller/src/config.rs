@@ -18,7 +18,9 @@ pub struct ControllerConfig {
     pub ik: IkConfig,
     /// Safety monitor.
     pub safety: SafetyConfig,
-    /// Grip force limit sent with every gripper command, N (the 2F-85 does 20–235 N).
+    /// Grip force limit sent with every gripper command, N (the 2F-85 does 20–235 N). 20 N
+    /// holds the 45 g peg against the 15 N wrench limit with margin; in the simulated cell, harder
+    /// squeezes of a peg lying on the floor build spurious vertical contact forces.
     pub grip_force: f64,
 }
 
@@ -30,7 +32,7 @@ impl Default for ControllerConfig {
             action: ActionLimits::default(),
             ik: IkConfig::default(),
             safety: SafetyConfig::default(),
-            grip_force: 40.0,
+            grip_force: 20.0,
         }
     }
 }
@@ -51,7 +53,7 @@ pub struct ActionLimits {
 
 impl Default for ActionLimits {
     fn default() -> Self {
-        Self { max_linear_speed: 0.05, max_yaw_rate: 0.5, max_finger_velocity: 1.4, absurd_factor: 100.0 }
+        Self { max_linear_speed: 0.05, max_yaw_rate: 1.0, max_finger_velocity: 1.4, absurd_factor: 100.0 }
     }
 }
 
@@ -98,9 +100,9 @@ pub struct IkConfig {
     pub max_iterations: u32,
 }
 
-/// The arm's posture at the start of an episode: pinch point at (0.62, 0, 0.30) m, pointing down,
+/// The arm's posture at the start of an episode: pinch point at (0.62, 0, 0.22) m, pointing down,
 /// tool x axis along world y (found by numerical IK; `tests/kinematics.rs` checks it).
-pub const START_POSTURE: [f64; 7] = [-0.3042, -1.2788, 0.0639, 1.4431, -0.0186, 1.4071, 3.0762];
+pub const START_POSTURE: [f64; 7] = [-0.2909, -1.2200, 0.0437, 1.5734, -0.0160, 1.2177, 3.0719];
 
 impl Default for IkConfig {
     fn default() -> Self {

@@ -101,6 +101,9 @@ enum Phase {
     Running { episode: u32, tick: u32 },
 }
 
+/// Linear commands below this speed (m/s) mean "stay where you are".
+const STILL_SPEED: f64 = 1e-4;
+
 /// The control core. Deterministic: the same sequence of inputs gives bit-identical outputs.
 /// Allocation-free after [`Controller::new`].
 pub struct Controller {
@@ -290,11 +293,15 @@ impl Controller {
     }
 
     /// The pinch twist the IK tracks: the commanded linear velocity plus a correction towards the
-    /// integrated command; roll and pitch held pointing down; the commanded yaw rate.
+    /// integrated command; roll and pitch held pointing down; the commanded yaw rate. A zero
+    /// linear command stops the pinch point where it is (the reference re-anchors there), so
+    /// holding still never pushes into whatever the gripper touches.
     fn twist(&mut self, command: &Command, kin: &Kinematics) -> Vector6<f64> {
         let ik = &self.config.ik;
         let p = kin.pinch.translation.vector;
-        let error = (self.reference.unwrap_or(p) - p).cap_magnitude(ik.max_position_error);
+        let moving = command.linear_velocity.norm() > STILL_SPEED;
+        let reference = self.reference.filter(|_| moving).unwrap_or(p);
+        let error = (reference - p).cap_magnitude(ik.max_position_error);
         let linear =
             (command.linear_velocity + error * ik.position_gain).cap_magnitude(self.config.action.max_linear_speed);
         self.reference = Some(p + error + command.linear_velocity * self.config.tick_period);

@@ -26,6 +26,24 @@ pub trait LinkEnd<Tx, Rx> {
     }
 }
 
+impl<Tx, Rx, T: LinkEnd<Tx, Rx> + ?Sized> LinkEnd<Tx, Rx> for Box<T> {
+    fn send(&mut self, msg: &Tx) -> Result<(), Error> {
+        (**self).send(msg)
+    }
+
+    fn try_recv(&mut self) -> Result<Option<Rx>, Error> {
+        (**self).try_recv()
+    }
+
+    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<Rx>, Error> {
+        (**self).recv_timeout(timeout)
+    }
+
+    fn dropped(&self) -> u64 {
+        (**self).dropped()
+    }
+}
+
 /// The controller's end of the link.
 pub trait ControllerEnd: LinkEnd<ControllerMsg, LearnerMsg> {}
 impl<T: LinkEnd<ControllerMsg, LearnerMsg>> ControllerEnd for T {}

@@ -142,6 +142,20 @@ impl<L: ControllerEnd> Runner<L> {
         self.episode == Episode::Running
     }
 
+    /// Whether no episode runs or is being reset.
+    pub fn idle(&self) -> bool {
+        self.episode == Episode::Idle
+    }
+
+    /// Waits up to `timeout` for any learner message and handles it; true if one came. Lockstep
+    /// drivers idle on this between episodes.
+    pub fn wait_for_learner(&mut self, timeout: Duration) -> Result<bool, Error> {
+        match self.link.recv_timeout(timeout)? {
+            Some(msg) => self.handle(msg).map(|()| true),
+            None => Ok(false),
+        }
+    }
+
     fn send_frame(&mut self, bus: &mut impl CanBus, frame: &Frame) -> Result<(), Error> {
         let raw = frame.encode()?;
         if bus.send(&raw).is_err() {

@@ -139,7 +139,7 @@ fn forward_kinematics_matches_independent_derivations() {
 fn start_posture_points_down_above_the_basket() {
     let model = RobotModel::sawyer_2f85().unwrap();
     let kin = model.kinematics(&Joints::from(START_POSTURE));
-    assert!((kin.pinch.translation.vector - Vector3::new(0.62, 0.0, 0.30)).norm() < 1e-4);
+    assert!((kin.pinch.translation.vector - Vector3::new(0.62, 0.0, 0.22)).norm() < 1e-4);
     let approach = kin.pinch.rotation * Vector3::z();
     assert!(approach.angle(&-Vector3::z()) < 1e-3);
 }

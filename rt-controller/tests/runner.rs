@@ -150,9 +150,9 @@ fn handshake_reset_and_a_lockstep_episode() {
     assert_eq!(end.tag, Tag { episode: 7, tick: 40 });
     assert_eq!(observations, 41);
     assert_eq!(end.counters.actions_missed, 0);
-    // The arm rose 40 ticks × 1 mm.
+    // The arm rose 40 ticks × 1 mm from the start posture.
     let z = r.controller().model().kinematics(&cell.q).pinch.translation.vector.z;
-    assert!((z - 0.30 - 0.040).abs() < 1e-3, "z = {z}");
+    assert!((z - 0.22 - 0.040).abs() < 1e-3, "z = {z}");
     assert_eq!(r.stats().bus_decode_errors, 0);
 }
 

@@ -166,22 +166,19 @@ impl Cell {
         self.gripper = GripperDrive::new(self.config.gripper.default_force, self.config.gripper.max_stroke_speed);
         self.noise = ChaCha8Rng::seed_from_u64(rng.random());
         self.tare = [0.0; 6];
+        self.raw = [0.0; 6];
         self.window = ([0.0; 6], 0);
-        // Let contacts settle, then zero the wrist sensor with the gripper in free air.
-        let settle_steps = 2 * SENSOR_WINDOW;
-        let mut sum = [0.0; 6];
-        for _ in 0..settle_steps {
+        // Let contacts settle for one sensor window, then zero the wrist sensor with the average
+        // of the next, the gripper in free air.
+        for _ in 0..2 * SENSOR_WINDOW {
             self.physics_step();
-            for (s, r) in sum.iter_mut().zip(self.raw) {
-                *s += r;
-            }
         }
-        self.tare = sum.map(|s| s / f64::from(settle_steps));
+        self.tare = self.raw;
         self.time = 0.0;
     }
 
     /// A peg pose on the floor: yaw uniform, face chosen by `orientation`, position uniform
-    /// where the whole peg lies on the flat floor with a 5 mm margin.
+    /// where the whole peg lies on the flat floor with a 15 mm margin (room for the fingers).
     fn random_peg_pose(&self, rng: &mut ChaCha8Rng, orientation: OrientationRequest) -> Isometry3<f64> {
         let face: u8 = match orientation {
             OrientationRequest::Random => rng.random_range(0..4),
@@ -192,7 +189,7 @@ impl Cell {
         let rotation =
             yaw * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), f64::from(face) * std::f64::consts::FRAC_PI_2);
         let floor = Vector3::from(self.config.layout.basket_floor);
-        let limit = self.config.layout.basket_half_size - 0.005;
+        let limit = self.config.layout.basket_half_size - 0.015;
         let half_width = f64::from(geometry::HANDLE_HALF[1]) / MM;
         let ends = [f64::from(geometry::TIP_END_X) / MM, -f64::from(geometry::HANDLE_HALF[0]) / MM];
         loop {
@@ -279,12 +276,17 @@ impl Cell {
         }
     }
 
-    /// Everything the bus nodes report now. Sensor noise, if configured, is drawn afresh.
-    pub fn state(&mut self) -> CellState {
-        let mut wrench = Wrench {
+    /// The wrist sensor's zeroed reading, without noise.
+    pub fn wrench(&self) -> Wrench {
+        Wrench {
             force: std::array::from_fn(|i| self.raw[i] - self.tare[i]),
             torque: std::array::from_fn(|i| self.raw[i + 3] - self.tare[i + 3]),
-        };
+        }
+    }
+
+    /// Everything the bus nodes report now. Sensor noise, if configured, is drawn afresh.
+    pub fn state(&mut self) -> CellState {
+        let mut wrench = self.wrench();
         if self.config.sensor.noise {
             for i in 0..3 {
                 wrench.force[i] += FORCE_NOISE[i] * gaussian(&mut self.noise);

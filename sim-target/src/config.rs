@@ -112,7 +112,7 @@ pub struct ArmConfig {
 
 impl Default for ArmConfig {
     fn default() -> Self {
-        Self { start_posture: [-0.3042, -1.2788, 0.0639, 1.4431, -0.0186, 1.4071, 3.0762], max_acceleration: 10.0 }
+        Self { start_posture: [-0.2909, -1.2200, 0.0437, 1.5734, -0.0160, 1.2177, 3.0719], max_acceleration: 10.0 }
     }
 }
 
@@ -124,7 +124,9 @@ pub struct GripperConfig {
     pub max_stroke_speed: f64,
     /// Grip force limit when a command gives none, N (datasheet: 20–235).
     pub default_force: f64,
-    /// Mass of each finger, kg (≥ 16 g keeps the grasp stable, DESIGN §7).
+    /// Mass of each finger, kg; the palm gets the rest of the gripper's 0.925 kg. Heavier
+    /// fingers (relative to the 45 g peg) let the solver hold a peg without it turning in the
+    /// grasp: 0.05 kg creeps ~0.5° in 6 s of carrying and turning, 0.2 kg ~0.06°.
     pub finger_mass: f64,
     /// Friction coefficient of the finger pads.
     pub pad_friction: f64,
@@ -132,7 +134,7 @@ pub struct GripperConfig {
 
 impl Default for GripperConfig {
     fn default() -> Self {
-        Self { max_stroke_speed: 0.15, default_force: 40.0, finger_mass: 0.05, pad_friction: 1.0 }
+        Self { max_stroke_speed: 0.15, default_force: 20.0, finger_mass: 0.2, pad_friction: 1.0 }
     }
 }
 
@@ -202,6 +204,9 @@ impl CellConfig {
             || self.physics.idle_solver_iterations == 0
         {
             return Err(Error::Config("physics.steps_per_tick and the solver iterations must be at least 1".into()));
+        }
+        if self.gripper.finger_mass >= 0.4 {
+            return Err(Error::Config("gripper.finger_mass must leave mass for the palm (< 0.4 kg)".into()));
         }
         if !(20.0..=235.0).contains(&self.gripper.default_force) {
             return Err(Error::Config("gripper.default_force must be within 20–235 N".into()));

@@ -28,6 +28,12 @@ const POSITION_GAIN: f64 = 4000.0;
 /// the world): far above the fingers' mass per substep, so a blocked finger's motor saturates at
 /// its force limit. (Acceleration-based motors scale the force limit by the mass.)
 const MOTOR_DAMPING: f32 = 1.0e6;
+/// Centring of a squeezed pair: fraction of the force limit moved from one finger to the other
+/// per millimetre of offset from the palm's centre, per mm/s of its rate, and at most.
+const CENTRING_STIFFNESS: f64 = 0.1;
+const CENTRING_DAMPING: f64 = 0.002;
+const MAX_BIAS: f64 = 0.3;
+
 /// Time constant of the finger velocity's low-pass filter, s.
 const RATE_FILTER: f64 = 0.01;
 
@@ -78,6 +84,8 @@ pub(crate) struct GripperDrive {
     opening_rate: f64,
     force: f64,
     max_stroke_speed: f64,
+    /// The pair's offset from the palm's centre at the previous step, mm.
+    offset: f64,
 }
 
 impl GripperDrive {
@@ -89,6 +97,7 @@ impl GripperDrive {
             opening_rate: 0.0,
             force: 0.0,
             max_stroke_speed,
+            offset: 0.0,
         }
     }
 
@@ -109,12 +118,21 @@ impl GripperDrive {
             self.request += rate * dt;
         }
         self.request = self.request.clamp(0.0, STROKE).clamp(self.opening - WINDUP, self.opening + WINDUP);
-        // Each finger: a rigid velocity motor with the force limit, its target from the position
-        // error (mm and mm/s inside the world). Blocked on the peg, both saturate at the same
-        // limit, so the squeeze is the limit and the forces on the peg cancel.
+        // Each finger: a rigid velocity motor with a force limit, its target from the position
+        // error (mm and mm/s inside the world). Blocked on the peg, both saturate at their limits:
+        // the squeeze. The limits differ a little with the pair's offset from the palm's centre
+        // (and its rate), which pushes the squeezed pair back to the centre as the real
+        // gripper's linkage holds it there.
         let target = (self.request * MM - f64::from(g::STROKE)) / 2.0;
-        let limit = (c.force_limit.clamp(0.0, 235.0) * MM) as f32;
-        for (joint, coordinate) in bodies.finger_joints.iter().zip(Self::coordinates(world, bodies)) {
+        let coordinates = Self::coordinates(world, bodies);
+        let offset = (coordinates[1] - coordinates[0]) / 2.0;
+        let offset_rate = (offset - self.offset) / dt;
+        self.offset = offset;
+        let bias = (CENTRING_STIFFNESS * offset + CENTRING_DAMPING * offset_rate).clamp(-MAX_BIAS, MAX_BIAS);
+        let limit = c.force_limit.clamp(0.0, 235.0) * MM;
+        for (i, (joint, coordinate)) in bodies.finger_joints.iter().zip(coordinates).enumerate() {
+            // Finger 1 sits on the +y side: it pushes harder when the pair is off towards +y.
+            let share = if i == 1 { 1.0 + bias } else { 1.0 - bias };
             if let Some(j) = world.impulse_joints.get_mut(*joint, true) {
                 j.data.set_motor_model(JointAxis::LinX, MotorModel::ForceBased);
                 j.data.set_motor_velocity(
@@ -122,7 +140,7 @@ impl GripperDrive {
                     (POSITION_GAIN * (target - coordinate)) as f32,
                     MOTOR_DAMPING,
                 );
-                j.data.set_motor_max_force(JointAxis::LinX, limit);
+                j.data.set_motor_max_force(JointAxis::LinX, (limit * share) as f32);
             }
         }
     }

@@ -82,8 +82,8 @@ pub(crate) mod gripper_geometry {
     pub const PALM_HALF: [f32; 3] = [30.0, 45.0, 47.5];
     /// Centre of the palm box along z.
     pub const PALM_CENTRE_Z: f32 = 58.3;
-    /// Mass of the palm (the 2F-85 minus its fingers), kg.
-    pub const PALM_MASS: f32 = 0.825;
+    /// Mass of the whole 2F-85, kg (datasheet); the palm gets what the fingers leave.
+    pub const GRIPPER_MASS: f32 = 0.925;
 }
 
 /// Precomputed shapes, shared by every world the cell builds.
@@ -228,7 +228,7 @@ pub(crate) fn build(
             RigidBodyBuilder::dynamic().pose(sensor),
             ColliderBuilder::cuboid(g::PALM_HALF[0], g::PALM_HALF[1], g::PALM_HALF[2])
                 .translation(Vector::new(0.0, 0.0, g::PALM_CENTRE_Z))
-                .density(g::PALM_MASS / palm_volume)
+                .density((g::GRIPPER_MASS - 2.0 * config.gripper.finger_mass as f32) / palm_volume)
                 .collision_groups(groups::GRIPPER_PARTS),
         )
         .0;

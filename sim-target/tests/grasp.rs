@@ -31,7 +31,7 @@ fn grasped_peg_stays_in_the_grasp_while_lifted_and_carried() {
     common::fingers_only(&mut cell, 0.0, 4);
     let grasped = cell.pinch_pose().inverse() * cell.peg_pose();
     let state = cell.state();
-    assert!(state.gripper.force > 30.0 && state.gripper.force < 45.0, "grip force {}", state.gripper.force);
+    assert!(state.gripper.force > 15.0 && state.gripper.force < 22.0, "grip force {}", state.gripper.force);
     assert!((state.gripper.angle - 0.8 * (1.0 - 0.020 / 0.085)).abs() < 0.02, "finger angle {}", state.gripper.angle);
 
     // Lift 10 cm, then carry sideways (away from the socket) at 5 cm/s for 5 s.

@@ -70,7 +70,13 @@ fn aligned_peg_enters_with_0_and_1_mm_offset() {
     for lateral in [0.0, 0.001, -0.001] {
         let mut cell = hold_before_hole(0, lateral, 0.01);
         let (depth, blocked) = push(&mut cell, 0.01, 200);
-        assert!(blocked.is_none(), "offset {lateral}: blocked at depth {depth}");
+        assert!(
+            blocked.is_none(),
+            "offset {lateral}: blocked at depth {depth}, axis {:?} tip {:?} mis {}",
+            cell.peg_pose().rotation * Vector3::x(),
+            cell.tip_point() - cell.hole_entrance(),
+            sim_target::truth::star_misalignment(&cell.peg_pose())
+        );
         assert!(depth >= 0.020, "offset {lateral}: only {depth} m deep");
         println!("offset {:+.1} mm: depth {:.1} mm", lateral * 1e3, depth * 1e3);
     }

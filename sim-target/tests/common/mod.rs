@@ -51,7 +51,7 @@ pub fn command(cell: &Cell, v: Vector3<f64>, yaw_rate: f64, finger_velocity: f64
     CellCommand {
         joint_velocity: joint_velocities(cell, v, yaw_rate),
         joint_mode: CommandMode::Velocity,
-        gripper: GripperCommand { velocity: finger_velocity, force_limit: 40.0, mode: CommandMode::Velocity },
+        gripper: GripperCommand { velocity: finger_velocity, force_limit: 20.0, mode: CommandMode::Velocity },
     }
 }
 

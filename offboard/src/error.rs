@@ -1,0 +1,34 @@
+//! The crate's one error type.
+
+use protocol::link::RejectReason;
+
+/// What can go wrong above the controller.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The controller side failed.
+    #[error("controller: {0}")]
+    Controller(#[from] rt_controller::Error),
+    /// The cell failed.
+    #[error("cell: {0}")]
+    Cell(#[from] sim_target::Error),
+    /// The learner link misbehaved.
+    #[error("learner link: {0}")]
+    Link(String),
+    /// The controller refused a request.
+    #[error("the controller refused: {0:?}")]
+    Rejected(RejectReason),
+    /// A file or socket failed.
+    #[error("i/o: {0}")]
+    Io(#[from] std::io::Error),
+    /// A file's contents are not what they should be.
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A command-line argument or configuration value is unusable.
+    #[error("{0}")]
+    Usage(String),
+}

@@ -79,6 +79,10 @@ pub struct ExpertConfig {
     pub max_yaw_rate: f64,
     /// Finger speed when opening or closing, rad/s.
     pub finger_speed: f64,
+    /// Reorient a wrong peg (false: try to insert it anyway, to exercise the wrench limit).
+    pub reorient: bool,
+    /// Wrist force at which an insertion is abandoned as blocked, N (∞: push on).
+    pub blocked_force: f64,
     /// Finger angle to open to before grasping, rad: 0.52 opens 30 mm, enough for the 20 mm
     /// handle and narrow enough that the fingers stay off the slopes near the floor's edge.
     pub open_angle: f64,
@@ -100,6 +104,8 @@ impl Default for ExpertConfig {
             max_yaw_rate: 1.0,
             finger_speed: 1.4,
             open_angle: 0.52,
+            reorient: true,
+            blocked_force: 10.0,
         }
     }
 }
@@ -265,7 +271,7 @@ impl ScriptedExpert {
             }
             Phase::Close => {
                 if obs.grasp && self.ticks_in_phase > 2 {
-                    let right = tip_orientation(&isometry(&obs.peg_pose)) == TipOrientation::Right;
+                    let right = !c.reorient || tip_orientation(&isometry(&obs.peg_pose)) == TipOrientation::Right;
                     self.enter(if right { Phase::Lift } else { Phase::ToSlope });
                 } else if self.ticks_in_phase > 30 {
                     self.enter(Phase::Approach);
@@ -279,7 +285,7 @@ impl ScriptedExpert {
                 } else if arrived {
                     // Check again off the floor: a peg grasped against the floor's edge may have
                     // settled onto another face.
-                    let right = tip_orientation(&isometry(&obs.peg_pose)) == TipOrientation::Right;
+                    let right = !c.reorient || tip_orientation(&isometry(&obs.peg_pose)) == TipOrientation::Right;
                     self.enter(if right { Phase::LineUp } else { Phase::ToSlope });
                 }
                 (v, squeeze)
@@ -359,7 +365,7 @@ impl ScriptedExpert {
                     0.0
                 };
                 let v = (off_axis * c.position_gain * 2.0).cap_magnitude(c.speed) + axis * forward;
-                let pushing_hard = obs.wrist_force.iter().any(|f| f.abs() > 10.0);
+                let pushing_hard = obs.wrist_force.iter().any(|f| f64::from(f.abs()) > c.blocked_force);
                 if pushing_hard || !obs.grasp {
                     // Blocked or dropped: reorient (the star must be off) or start over.
                     self.enter(if obs.grasp { Phase::ToSlope } else { Phase::Approach });

@@ -84,7 +84,7 @@ struct Recorded {
 
 fn load(path: &Path) -> Result<Recorded, Error> {
     let bad = |message: String| Error::Format { path: path.display().to_string(), message };
-    let file = std::fs::File::open(path)?;
+    let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
     let mut lines = BufReader::new(file).lines();
     let first = lines.next().ok_or_else(|| bad("empty file".into()))??;
     let header: Header = serde_json::from_str(&first).map_err(|e| bad(format!("header: {e}")))?;

@@ -22,6 +22,7 @@ use crate::Error;
 use crate::bus_state::BusSnapshot;
 use crate::controller::{Controller, TickInput, TickOutput};
 use crate::link::ControllerEnd;
+use crate::rt_heap;
 
 /// Timing of the runner.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,6 +64,9 @@ pub struct RunnerStats {
     pub stale_actions: u64,
     /// Ticks whose work ended after the next tick's deadline (real time).
     pub overruns: u64,
+    /// Calls the control path (observe and tick) made to the system allocator. Counted only
+    /// where [`crate::rt_heap::RtAllocator`] is the global allocator; it must stay 0.
+    pub control_path_allocations: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,6 +83,8 @@ pub struct TickReport {
     pub bus_tick: u32,
     /// What the controller decided (hold while no episode runs).
     pub output: TickOutput,
+    /// The runner's counters after this tick.
+    pub stats: RunnerStats,
 }
 
 /// Drives a [`Controller`] over a robot bus and a learner link.
@@ -281,7 +287,10 @@ impl<L: ControllerEnd> Runner<L> {
         self.awaiting = None;
         self.action = None;
         if self.episode == Episode::Running {
-            if let Some(obs) = self.controller.observe(&self.snapshot) {
+            let before = rt_heap::system_calls_on_this_thread();
+            let observation = self.controller.observe(&self.snapshot);
+            self.stats.control_path_allocations += rt_heap::system_calls_on_this_thread() - before;
+            if let Some(obs) = observation {
                 self.awaiting = Some(obs.tag);
                 self.reply(ControllerMsg::Observation(obs))?;
             }
@@ -301,7 +310,9 @@ impl<L: ControllerEnd> Runner<L> {
         };
         self.stats.stale_actions += u64::from(input.stale_actions);
         self.awaiting = None;
+        let before = rt_heap::system_calls_on_this_thread();
         let output = self.controller.tick(&input);
+        self.stats.control_path_allocations += rt_heap::system_calls_on_this_thread() - before;
         for frame in output.command_frames(self.bus_tick) {
             self.send_frame(bus, &frame)?;
         }
@@ -313,7 +324,7 @@ impl<L: ControllerEnd> Runner<L> {
             self.reply(ControllerMsg::EpisodeEnd(end))?;
         }
         self.stats.ticks += 1;
-        Ok(TickReport { bus_tick: self.bus_tick, output })
+        Ok(TickReport { bus_tick: self.bus_tick, output, stats: self.stats })
     }
 
     /// Waits for the learner's action until `timeout` (real time), handling anything else that

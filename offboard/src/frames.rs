@@ -254,7 +254,7 @@ impl FrameWriter {
 
     /// Called after every tick of an episode.
     pub fn tick(&mut self, cell: &Cell, report: &TickReport) {
-        if self.tick % self.every == 0 && !self.failed {
+        if self.tick.is_multiple_of(self.every) && !self.failed {
             let written = draw(cell).ok_or("could not allocate the picture".to_owned()).and_then(|p| {
                 std::fs::create_dir_all(&self.dir).map_err(|e| e.to_string())?;
                 let file = self.dir.join(format!("episode-{:04}-tick-{:04}.png", self.episode, self.tick));

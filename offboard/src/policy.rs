@@ -2,8 +2,8 @@
 //! speaks the link on a policy's behalf (handshake, episode start, one action per observation).
 
 use protocol::link::{
-    Action, ActionMsg, ControllerMsg, EndReason, EpisodeEnd, EpisodeStart, Hello, LearnerMsg, ObservationMsg,
-    OrientationRequest, PROTOCOL_VERSION, RejectReason, Tag,
+    Action, ActionMsg, ControllerMsg, EpisodeEnd, EpisodeStart, Hello, LearnerMsg, ObservationMsg, OrientationRequest,
+    PROTOCOL_VERSION, RejectReason, Tag,
 };
 use rt_controller::link::LearnerEnd;
 use std::time::Duration;
@@ -153,9 +153,4 @@ impl<L: LearnerEnd> LearnerSession<L> {
             }
         }
     }
-}
-
-/// Whether an end reason is a wrench-limit termination.
-pub fn is_wrench_stop(reason: EndReason) -> bool {
-    reason == EndReason::WrenchLimit
 }

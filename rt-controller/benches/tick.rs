@@ -71,7 +71,7 @@ impl Loop {
         }
         self.k += 1;
         // Turn around before the last joint reaches its limit.
-        if self.k % 400 == 0 {
+        if self.k.is_multiple_of(400) {
             self.q = Joints::from(START_POSTURE);
         }
     }

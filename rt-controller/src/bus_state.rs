@@ -107,48 +107,34 @@ impl BusSnapshot {
             true
         };
         match *frame {
-            Frame::JointState { joint, position, velocity, tick, status } => {
-                if mark(Node::Joint(joint), 0b01, tick) {
-                    let j = &mut self.joints[joint.get()];
-                    j.position = position;
-                    j.velocity = velocity;
-                    j.status = status;
-                }
+            Frame::JointState { joint, position, velocity, tick, status } if mark(Node::Joint(joint), 0b01, tick) => {
+                let j = &mut self.joints[joint.get()];
+                j.position = position;
+                j.velocity = velocity;
+                j.status = status;
             }
-            Frame::JointTorque { joint, torque, tick, status } => {
-                if mark(Node::Joint(joint), 0b10, tick) {
-                    self.joints[joint.get()].torque = torque;
-                    self.joints[joint.get()].status = status;
-                }
+            Frame::JointTorque { joint, torque, tick, status } if mark(Node::Joint(joint), 0b10, tick) => {
+                self.joints[joint.get()].torque = torque;
+                self.joints[joint.get()].status = status;
             }
-            Frame::Gripper { state, tick } => {
-                if mark(Node::Gripper, 0b01, tick) {
-                    self.gripper = state;
-                }
+            Frame::Gripper { state, tick } if mark(Node::Gripper, 0b01, tick) => {
+                self.gripper = state;
             }
-            Frame::WristForce { force, tick, status } => {
-                if mark(Node::WristSensor, 0b01, tick) {
-                    self.wrist_force = force;
-                    self.wrist_status = status;
-                }
+            Frame::WristForce { force, tick, status } if mark(Node::WristSensor, 0b01, tick) => {
+                self.wrist_force = force;
+                self.wrist_status = status;
             }
-            Frame::WristTorque { torque, tick, status } => {
-                if mark(Node::WristSensor, 0b10, tick) {
-                    self.wrist_torque = torque;
-                    self.wrist_status = status;
-                }
+            Frame::WristTorque { torque, tick, status } if mark(Node::WristSensor, 0b10, tick) => {
+                self.wrist_torque = torque;
+                self.wrist_status = status;
             }
-            Frame::PegPosition { position, tick, tracked } => {
-                if mark(Node::PegTracker, 0b01, tick) {
-                    self.peg.position = position;
-                    self.peg.tracked = tracked;
-                }
+            Frame::PegPosition { position, tick, tracked } if mark(Node::PegTracker, 0b01, tick) => {
+                self.peg.position = position;
+                self.peg.tracked = tracked;
             }
-            Frame::PegOrientation { orientation, tick, tracked } => {
-                if mark(Node::PegTracker, 0b10, tick) {
-                    self.peg.orientation = orientation;
-                    self.peg.tracked &= tracked;
-                }
+            Frame::PegOrientation { orientation, tick, tracked } if mark(Node::PegTracker, 0b10, tick) => {
+                self.peg.orientation = orientation;
+                self.peg.tracked &= tracked;
             }
             Frame::Emergency { node, code, .. } => {
                 self.emergency.get_or_insert((node, code));

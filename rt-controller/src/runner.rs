@@ -316,7 +316,7 @@ impl<L: ControllerEnd> Runner<L> {
         for frame in output.command_frames(self.bus_tick) {
             self.send_frame(bus, &frame)?;
         }
-        if self.bus_tick % self.config.heartbeat_ticks == 0 {
+        if self.bus_tick.is_multiple_of(self.config.heartbeat_ticks) {
             self.send_frame(bus, &Frame::Heartbeat { node: Node::Controller, state: NmtState::Operational })?;
         }
         if let Some(end) = output.end {

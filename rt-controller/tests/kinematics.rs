@@ -53,7 +53,7 @@ fn urdf_matches_the_facts() {
     assert!((parts - gripper).abs() < 1e-12);
     let tool = model.tool;
     assert!((tool.translation.vector - Vector3::new(0.0, 0.0, flange + ft + gripper)).norm() < 1e-9);
-    let yaw = f64s(&get(&facts, "sawyer.right_hand.origin_rpy"))[2];
+    let yaw = f64s(get(&facts, "sawyer.right_hand.origin_rpy"))[2];
     assert!(tool.rotation.angle_to(&UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)) < 1e-9);
     assert!((model.sensor.translation.vector - Vector3::new(0.0, 0.0, flange + ft)).norm() < 1e-9);
 }

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use crate::Error;
 
 /// The cell's configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CellConfig {
     /// Physics integration.
@@ -20,19 +20,6 @@ pub struct CellConfig {
     pub sensor: SensorConfig,
     /// Material of the peg.
     pub peg: PegConfig,
-}
-
-impl Default for CellConfig {
-    fn default() -> Self {
-        Self {
-            physics: PhysicsConfig::default(),
-            layout: Layout::default(),
-            arm: ArmConfig::default(),
-            gripper: GripperConfig::default(),
-            sensor: SensorConfig::default(),
-            peg: PegConfig::default(),
-        }
-    }
 }
 
 /// Rapier's integration settings (DESIGN §7).
@@ -139,17 +126,11 @@ impl Default for GripperConfig {
 }
 
 /// The FT300.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorConfig {
     /// Add the datasheet's noise (σ = 1.2, 1.2, 0.5 N and 0.02, 0.02, 0.12 N·m per sample).
     pub noise: bool,
-}
-
-impl Default for SensorConfig {
-    fn default() -> Self {
-        Self { noise: false }
-    }
 }
 
 /// The peg's material.

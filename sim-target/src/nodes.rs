@@ -156,7 +156,7 @@ impl CellNodes {
         let q = state.peg.rotation;
         send_state(bus, &Frame::PegPosition { position: [p.x, p.y, p.z], tick: t, tracked: true })?;
         send_state(bus, &Frame::PegOrientation { orientation: [q.w, q.i, q.j, q.k], tick: t, tracked: true })?;
-        if tick % HEARTBEAT_TICKS == 0 {
+        if tick.is_multiple_of(HEARTBEAT_TICKS) {
             let nodes = JointIndex::all().map(Node::Joint).chain([
                 Node::Gripper,
                 Node::WristSensor,

@@ -160,10 +160,10 @@ fn run(args: RunArgs) -> Result<(), Error> {
         move |outcome| {
             let record = EpisodeRecord::of(outcome);
             progress.println(record.line());
-            if let Some(dir) = &record_dir {
-                if let Err(e) = offboard::recording::save(dir, &rig_config, outcome) {
-                    progress.println(format!("peg: could not save the recording: {e}"));
-                }
+            if let Some(dir) = &record_dir
+                && let Err(e) = offboard::recording::save(dir, &rig_config, outcome)
+            {
+                progress.println(format!("peg: could not save the recording: {e}"));
             }
             let mut all = sink.lock().unwrap_or_else(|e| e.into_inner());
             all.push(record);

@@ -149,21 +149,19 @@ impl Summary {
     /// The summary as a table.
     pub fn table(&self) -> String {
         let pct = |x: f64| format!("{:.1} %", 100.0 * x);
+        let mut rows: Vec<(String, String)> = vec![
+            ("episodes".into(), self.episodes.to_string()),
+            ("success rate".into(), pct(self.success_rate)),
+            (format!("  tip right ({})", self.episodes_right), pct(self.success_rate_right)),
+            (format!("  tip wrong ({})", self.episodes_wrong), pct(self.success_rate_wrong)),
+            ("mean ticks to insert".into(), self.mean_ticks_to_insert.map_or("-".into(), |m| format!("{m:.0}"))),
+            ("reorientations (wrong)".into(), self.mean_reorientations_wrong.map_or("-".into(), |m| format!("{m:.2}"))),
+            ("wrench terminations".into(), self.wrench_terminations.to_string()),
+            ("seconds per episode".into(), format!("{:.2}", self.seconds_per_episode)),
+        ];
+        rows.extend(self.end_reasons.iter().map(|(k, v)| (format!("end: {k}"), v.to_string())));
         let mut t = String::new();
-        let rows = [
-            ("episodes", self.episodes.to_string()),
-            ("success rate", pct(self.success_rate)),
-            (&*format!("  tip right ({})", self.episodes_right), pct(self.success_rate_right)),
-            (&*format!("  tip wrong ({})", self.episodes_wrong), pct(self.success_rate_wrong)),
-            ("mean ticks to insert", self.mean_ticks_to_insert.map_or("-".into(), |m| format!("{m:.0}"))),
-            ("reorientations (wrong)", self.mean_reorientations_wrong.map_or("-".into(), |m| format!("{m:.2}"))),
-            ("wrench terminations", self.wrench_terminations.to_string()),
-            ("seconds per episode", format!("{:.2}", self.seconds_per_episode)),
-        ]
-        .map(|(k, v)| (k.to_owned(), v));
-        for (k, v) in rows.iter().chain(
-            self.end_reasons.iter().map(|(k, v)| (format!("end: {k}"), v.to_string())).collect::<Vec<_>>().iter(),
-        ) {
+        for (k, v) in rows {
             let _ = writeln!(t, "  {k:<24} {v:>10}");
         }
         t

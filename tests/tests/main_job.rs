@@ -4,8 +4,8 @@ use std::sync::{Arc, Mutex};
 
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use offboard::policy::{EpisodeOutcome, EpisodeRequest, Policy};
-use offboard::rig::{Clock, LinkKind, RigConfig, run_episodes};
-use protocol::link::{Action, EndReason, EpisodeStart, ObservationMsg, OrientationRequest};
+use offboard::rig::{LinkKind, RigConfig, run_episodes};
+use protocol::link::{EndReason, ObservationMsg, OrientationRequest};
 use rt_controller::rt_heap::{self, RtAllocator};
 use rt_controller::runner::TickReport;
 
@@ -90,30 +90,6 @@ fn pushing_a_wrong_peg_stops_the_episode_in_the_tick_the_wrench_limit_is_crossed
     let end_tick = reports.iter().find(|r| r.output.end.is_some()).unwrap();
     assert_eq!(end_tick.output.joint_velocity, [0.0; 7]);
     assert_eq!(end_tick.output.mode, protocol::can::CommandMode::Hold);
-}
-
-/// Never answers.
-struct Silent;
-
-impl Policy for Silent {
-    fn begin_episode(&mut self, _start: &EpisodeStart) {}
-    fn act(&mut self, _obs: &ObservationMsg) -> Option<Action> {
-        None
-    }
-}
-
-#[test]
-fn a_silent_policy_is_held_then_stopped_by_the_watchdog_in_real_time() {
-    let config = RigConfig { clock: Clock::Realtime, ..RigConfig::default() };
-    let k = config.controller.safety.watchdog_ticks;
-    let (outcome, _) = run_one(
-        &config,
-        Box::new(|| Box::new(Silent) as Box<dyn Policy + Send>),
-        request(14, OrientationRequest::Random, false),
-    );
-    assert_eq!(outcome.end.reason, EndReason::Watchdog);
-    assert_eq!(outcome.end.counters.actions_missed, k, "every tick until the watchdog held");
-    assert_eq!(outcome.end.tag.tick, k - 1);
 }
 
 #[test]

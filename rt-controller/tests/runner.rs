@@ -1,11 +1,13 @@
 //! The runner end to end against a kinematic stand-in for the cell: handshake, reset, episode,
 //! and the real-time loop with a silent learner (hold, then watchdog).
 
+mod common;
+
 use std::collections::VecDeque;
 use std::time::Duration;
 
 use protocol::bus::CanBus;
-use protocol::can::{CommandMode, Frame, GripperState, JointIndex, RawFrame, Status};
+use protocol::can::{CommandMode, Frame, RawFrame};
 use protocol::link::{
     ActionMsg, ControllerMsg, EndReason, EpisodeStart, Hello, LearnerMsg, OrientationRequest, PROTOCOL_VERSION,
     RejectReason, Tag,
@@ -38,26 +40,12 @@ impl CanBus for KinematicCell {
     type Error = ();
 
     fn send(&mut self, raw: &RawFrame) -> Result<(), ()> {
-        let ok = Status { enabled: true, ..Status::default() };
         match Frame::decode(raw).map_err(|_| ())? {
             Frame::Sync { tick } => {
                 self.q += self.qdot * 0.05;
-                let t = tick as u8;
-                for j in JointIndex::all() {
-                    self.push(Frame::JointState {
-                        joint: j,
-                        position: self.q[j.get()],
-                        velocity: self.qdot[j.get()],
-                        tick: t,
-                        status: ok,
-                    });
-                    self.push(Frame::JointTorque { joint: j, torque: 0.0, tick: t, status: ok });
+                for f in common::tick_frames(tick, &self.q, &self.qdot, [0.0; 3], [0.0; 3]) {
+                    self.push(f);
                 }
-                self.push(Frame::Gripper { state: GripperState::default(), tick: t });
-                self.push(Frame::WristForce { force: [0.0; 3], tick: t, status: ok });
-                self.push(Frame::WristTorque { torque: [0.0; 3], tick: t, status: ok });
-                self.push(Frame::PegPosition { position: [0.62, 0.0, 0.08], tick: t, tracked: true });
-                self.push(Frame::PegOrientation { orientation: [1.0, 0.0, 0.0, 0.0], tick: t, tracked: true });
             }
             Frame::CellReset { seed, sequence, .. } => {
                 self.q = Joints::from(START_POSTURE);

@@ -143,20 +143,13 @@ fn stale_node_holds_then_faults() {
     }
 }
 
+/// A healthy tick's frames, less joint 3's.
 fn frames_without_joint3(tick: u32, q: &Joints) -> Vec<Frame> {
-    let t = tick as u8;
-    let ok = Status { enabled: true, ..Status::default() };
-    let mut v = Vec::new();
-    for j in JointIndex::all().filter(|j| j.get() != 3) {
-        v.push(Frame::JointState { joint: j, position: q[j.get()], velocity: 0.0, tick: t, status: ok });
-        v.push(Frame::JointTorque { joint: j, torque: 0.0, tick: t, status: ok });
-    }
-    v.push(Frame::Gripper { state: Default::default(), tick: t });
-    v.push(Frame::WristForce { force: [0.0; 3], tick: t, status: ok });
-    v.push(Frame::WristTorque { torque: [0.0; 3], tick: t, status: ok });
-    v.push(Frame::PegPosition { position: [0.6, 0.0, 0.08], tick: t, tracked: true });
-    v.push(Frame::PegOrientation { orientation: [1.0, 0.0, 0.0, 0.0], tick: t, tracked: true });
-    v
+    let joint3 = |j: &JointIndex| j.get() == 3;
+    common::tick_frames(tick, q, &Joints::zeros(), [0.0; 3], [0.0; 3])
+        .into_iter()
+        .filter(|f| !matches!(f, Frame::JointState { joint, .. } | Frame::JointTorque { joint, .. } if joint3(joint)))
+        .collect()
 }
 
 #[test]

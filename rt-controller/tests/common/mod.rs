@@ -8,13 +8,14 @@ use rt_controller::bus_state::BusSnapshot;
 use rt_controller::robot::{JOINTS, Joints};
 use rt_controller::{Controller, ControllerConfig, RobotModel, TickInput, TickOutput};
 
-/// A snapshot of tick `tick` built the way the runner builds it: from encoded and decoded frames.
-pub fn snapshot(tick: u32, q: &Joints, force: [f64; 3], torque: [f64; 3]) -> BusSnapshot {
+/// The frames a healthy cell sends for tick `tick`: every joint at `q` moving at `qdot`, the
+/// gripper at rest, the given wrist wrench and a tracked peg on the table.
+pub fn tick_frames(tick: u32, q: &Joints, qdot: &Joints, force: [f64; 3], torque: [f64; 3]) -> Vec<Frame> {
     let t = tick as u8;
     let ok = Status { enabled: true, ..Status::default() };
-    let mut frames: Vec<Frame> = Vec::new();
+    let mut frames = Vec::new();
     for j in JointIndex::all() {
-        frames.push(Frame::JointState { joint: j, position: q[j.get()], velocity: 0.0, tick: t, status: ok });
+        frames.push(Frame::JointState { joint: j, position: q[j.get()], velocity: qdot[j.get()], tick: t, status: ok });
         frames.push(Frame::JointTorque { joint: j, torque: 0.0, tick: t, status: ok });
     }
     frames.push(Frame::Gripper { state: GripperState::default(), tick: t });
@@ -22,6 +23,12 @@ pub fn snapshot(tick: u32, q: &Joints, force: [f64; 3], torque: [f64; 3]) -> Bus
     frames.push(Frame::WristTorque { torque, tick: t, status: ok });
     frames.push(Frame::PegPosition { position: [0.62, 0.0, 0.08], tick: t, tracked: true });
     frames.push(Frame::PegOrientation { orientation: [1.0, 0.0, 0.0, 0.0], tick: t, tracked: true });
+    frames
+}
+
+/// A snapshot of tick `tick` built the way the runner builds it: from encoded and decoded frames.
+pub fn snapshot(tick: u32, q: &Joints, force: [f64; 3], torque: [f64; 3]) -> BusSnapshot {
+    let frames = tick_frames(tick, q, &Joints::zeros(), force, torque);
     let mut snap = BusSnapshot::default();
     snap.begin_tick(tick);
     for f in frames {

@@ -10,6 +10,7 @@
 use std::fmt::Write as _;
 use std::io::{BufRead, Write};
 
+use protocol::bus::CanBus;
 use protocol::can::RawFrame;
 
 use crate::Error;
@@ -97,6 +98,58 @@ impl<W: Write> CandumpWriter<W> {
     pub fn finish(mut self) -> Result<W, Error> {
         self.out.flush()?;
         Ok(self.out)
+    }
+}
+
+/// A bus endpoint that logs every frame it sends and receives, as `candump -l` on the same
+/// interface would show them, stamped with the wall clock.
+pub struct Tapped<B: CanBus, W: Write> {
+    bus: B,
+    log: CandumpWriter<W>,
+    /// The first error writing the log (logging never stops the bus).
+    pub log_error: Option<Error>,
+}
+
+impl<B: CanBus, W: Write> Tapped<B, W> {
+    /// Logs the traffic of `bus` into `log`.
+    pub fn new(bus: B, log: CandumpWriter<W>) -> Self {
+        Self { bus, log, log_error: None }
+    }
+
+    fn record(&mut self, frame: &RawFrame) {
+        let now_us = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_micros() as u64)
+            .unwrap_or(0);
+        if let Err(e) = self.log.log(now_us, frame) {
+            self.log_error.get_or_insert(e);
+        }
+    }
+
+    /// Flushes the log and returns the bus and the log's sink.
+    pub fn finish(self) -> Result<(B, W), Error> {
+        if let Some(e) = self.log_error {
+            return Err(e);
+        }
+        Ok((self.bus, self.log.finish()?))
+    }
+}
+
+impl<B: CanBus, W: Write> CanBus for Tapped<B, W> {
+    type Error = B::Error;
+
+    fn send(&mut self, frame: &RawFrame) -> Result<(), B::Error> {
+        self.bus.send(frame)?;
+        self.record(frame);
+        Ok(())
+    }
+
+    fn try_recv(&mut self) -> Result<Option<RawFrame>, B::Error> {
+        let frame = self.bus.try_recv()?;
+        if let Some(f) = &frame {
+            self.record(f);
+        }
+        Ok(frame)
     }
 }
 

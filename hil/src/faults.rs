@@ -1,11 +1,14 @@
 //! Fault injection between the robot bus and the controller.
 //!
 //! A [`FaultInjector`] keeps the faults' state (delayed frames, the frame held back for
-//! reordering, its random stream); [`FaultInjector::wrap`] puts it in front of any bus endpoint for
-//! one call. Faults act on what the controller receives; the controller's own frames pass, and its
-//! SYNC frames mark the ticks that delays count in.
+//! reordering, its random stream); a [`Faulty`] bus puts it in front of a bus endpoint, sharing it
+//! with whoever reports on it. Faults act on what the controller receives; the controller's own
+//! frames pass, its SYNC frames mark the ticks that delays count in, and its cell resets mark
+//! episode starts, so a plan can be armed a number of ticks into each episode.
 
+use std::cell::RefCell;
 use std::collections::VecDeque;
+use std::rc::Rc;
 
 use protocol::bus::CanBus;
 use protocol::can::{Frame, Node, RawFrame};
@@ -44,6 +47,8 @@ pub struct FaultStats {
     pub duplicated: u64,
     /// Flood frames injected.
     pub flooded: u64,
+    /// State frames (joint, gripper, wrist, peg) that were dropped or delayed.
+    pub state_frames_lost: u64,
 }
 
 /// The faults' state across calls.
@@ -55,6 +60,10 @@ pub struct FaultInjector {
     ready: VecDeque<RawFrame>,
     held: Option<RawFrame>,
     stats: FaultStats,
+    /// Ticks into each episode before the plan applies (`None`: from the start).
+    arm_after: Option<u64>,
+    /// SYNCs since the last cell reset.
+    episode_ticks: u64,
 }
 
 impl FaultInjector {
@@ -68,7 +77,26 @@ impl FaultInjector {
             ready: VecDeque::new(),
             held: None,
             stats: FaultStats::default(),
+            arm_after: None,
+            episode_ticks: 0,
         }
+    }
+
+    /// The plan applies only from `ticks` SYNCs after each cell reset; before that every frame
+    /// passes untouched.
+    pub fn arm_after_reset(mut self, ticks: u64) -> Self {
+        self.arm_after = Some(ticks);
+        self
+    }
+
+    /// Whether the plan applies now.
+    pub fn active(&self) -> bool {
+        self.arm_after.is_none_or(|t| self.episode_ticks >= t)
+    }
+
+    /// Shares the injector so it can sit in front of a bus and still be read.
+    pub fn shared(self) -> Rc<RefCell<Self>> {
+        Rc::new(RefCell::new(self))
     }
 
     /// What it has done so far.
@@ -89,14 +117,18 @@ impl FaultInjector {
         (self.rng.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
     }
 
-    /// This injector in front of `bus` for one use.
-    pub fn wrap<'a, B: CanBus>(&'a mut self, bus: &'a mut B) -> Faulty<'a, B> {
-        Faulty { injector: self, bus }
+    fn on_sent(&mut self, frame: &RawFrame) {
+        match Frame::decode(frame) {
+            Ok(Frame::CellReset { .. }) => self.episode_ticks = 0,
+            Ok(Frame::Sync { .. }) => self.on_sync(),
+            _ => {}
+        }
     }
 
-    fn on_sent(&mut self, frame: &RawFrame) {
-        if matches!(Frame::decode(frame), Ok(Frame::Sync { .. })) {
-            self.tick += 1;
+    fn on_sync(&mut self) {
+        self.tick += 1;
+        self.episode_ticks += 1;
+        if self.active() {
             for i in 0..self.plan.flood_per_tick {
                 let id = 0x001 + (i % 0x00F) as u16;
                 if let Ok(f) = RawFrame::new(id, &[0xFF; 8]) {
@@ -104,22 +136,29 @@ impl FaultInjector {
                     self.stats.flooded += 1;
                 }
             }
-            while let Some(&(due, f)) = self.delayed.front() {
-                if due > self.tick {
-                    break;
-                }
-                self.delayed.pop_front();
-                self.ready.push_back(f);
+        }
+        while let Some(&(due, f)) = self.delayed.front() {
+            if due > self.tick {
+                break;
             }
+            self.delayed.pop_front();
+            self.ready.push_back(f);
         }
     }
 
     /// Applies the plan to one received frame; what comes out goes to `ready`.
     fn on_received(&mut self, mut frame: RawFrame) {
+        if !self.active() {
+            self.ready.push_back(frame);
+            return;
+        }
         let p = self.plan;
-        let silenced = p.silent.is_some_and(|node| Frame::decode(&frame).is_ok_and(|f| f.sender() == node));
+        let decoded = Frame::decode(&frame);
+        let is_state = decoded.as_ref().is_ok_and(is_state_frame);
+        let silenced = p.silent.is_some_and(|node| decoded.is_ok_and(|f| f.sender() == node));
         if silenced || (p.drop > 0.0 && self.uniform() < p.drop) {
             self.stats.dropped += 1;
+            self.stats.state_frames_lost += u64::from(is_state);
             return;
         }
         if p.corrupt > 0.0 && self.uniform() < p.corrupt && frame.len > 0 {
@@ -130,6 +169,7 @@ impl FaultInjector {
         if p.delay_ticks > 0 {
             self.delayed.push_back((self.tick + u64::from(p.delay_ticks), frame));
             self.stats.delayed += 1;
+            self.stats.state_frames_lost += u64::from(is_state);
             return;
         }
         let duplicate = p.duplicate > 0.0 && self.uniform() < p.duplicate;
@@ -149,34 +189,61 @@ impl FaultInjector {
     }
 }
 
-/// An injector in front of a bus endpoint.
-pub struct Faulty<'a, B: CanBus> {
-    injector: &'a mut FaultInjector,
-    bus: &'a mut B,
+/// Whether a frame carries a node's per-tick state (what the controller needs every tick).
+fn is_state_frame(frame: &Frame) -> bool {
+    matches!(
+        frame,
+        Frame::JointState { .. }
+            | Frame::JointTorque { .. }
+            | Frame::Gripper { .. }
+            | Frame::WristForce { .. }
+            | Frame::WristTorque { .. }
+            | Frame::PegPosition { .. }
+            | Frame::PegOrientation { .. }
+    )
 }
 
-impl<B: CanBus> CanBus for Faulty<'_, B> {
+/// An injector in front of a bus endpoint.
+pub struct Faulty<B: CanBus> {
+    injector: Rc<RefCell<FaultInjector>>,
+    bus: B,
+}
+
+impl<B: CanBus> Faulty<B> {
+    /// `injector` in front of `bus`.
+    pub fn new(injector: Rc<RefCell<FaultInjector>>, bus: B) -> Self {
+        Self { injector, bus }
+    }
+
+    /// The bus behind the faults.
+    pub fn into_inner(self) -> B {
+        self.bus
+    }
+}
+
+impl<B: CanBus> CanBus for Faulty<B> {
     type Error = B::Error;
 
     fn send(&mut self, frame: &RawFrame) -> Result<(), B::Error> {
-        self.injector.on_sent(frame);
+        self.injector.borrow_mut().on_sent(frame);
         self.bus.send(frame)
     }
 
     fn try_recv(&mut self) -> Result<Option<RawFrame>, B::Error> {
-        while self.injector.ready.is_empty() {
+        let mut injector = self.injector.borrow_mut();
+        while injector.ready.is_empty() {
             match self.bus.try_recv()? {
-                Some(frame) => self.injector.on_received(frame),
+                Some(frame) => injector.on_received(frame),
                 None => {
                     // Nothing more this tick: a frame held for reordering goes out now.
-                    if let Some(f) = self.injector.held.take() {
-                        self.injector.ready.push_back(f);
+                    if let Some(f) = injector.held.take() {
+                        injector.ready.push_back(f);
                     }
                     break;
                 }
             }
         }
-        Ok(self.injector.ready.pop_front())
+        Ok(injector.ready.pop_front())
     }
 }
 
@@ -190,12 +257,11 @@ mod tests {
     }
 
     /// Sends `input` from the robot side and receives through the injector after one SYNC.
-    fn pass(injector: &mut FaultInjector, input: &[RawFrame]) -> Vec<RawFrame> {
+    fn pass(injector: &Rc<RefCell<FaultInjector>>, input: &[RawFrame]) -> Vec<RawFrame> {
         let mut bus = InProcessBus::<256>::new();
         {
-            let mut c = bus.endpoint(Side::Controller);
             let sync = Frame::Sync { tick: 1 }.encode().unwrap();
-            injector.wrap(&mut c).send(&sync).unwrap();
+            Faulty::new(injector.clone(), bus.endpoint(Side::Controller)).send(&sync).unwrap();
         }
         {
             let mut r = bus.endpoint(Side::Robot);
@@ -204,42 +270,45 @@ mod tests {
             }
             while r.try_recv().unwrap().is_some() {}
         }
-        let mut c = bus.endpoint(Side::Controller);
-        let mut faulty = injector.wrap(&mut c);
+        let mut faulty = Faulty::new(injector.clone(), bus.endpoint(Side::Controller));
         std::iter::from_fn(|| faulty.try_recv().unwrap()).collect()
+    }
+
+    fn injector(plan: FaultPlan, seed: u64) -> Rc<RefCell<FaultInjector>> {
+        FaultInjector::new(plan, seed).shared()
     }
 
     #[test]
     fn no_plan_passes_everything_in_order() {
-        let mut inj = FaultInjector::new(FaultPlan::default(), 1);
-        assert_eq!(pass(&mut inj, &frames(10)), frames(10));
+        let inj = injector(FaultPlan::default(), 1);
+        assert_eq!(pass(&inj, &frames(10)), frames(10));
     }
 
     #[test]
     fn each_fault_does_what_it_says() {
         let input = frames(200);
-        let mut drop = FaultInjector::new(FaultPlan { drop: 0.5, ..FaultPlan::default() }, 2);
-        let out = pass(&mut drop, &input);
+        let drop = injector(FaultPlan { drop: 0.5, ..FaultPlan::default() }, 2);
+        let out = pass(&drop, &input);
         assert!((70..130).contains(&out.len()), "{} of 200 survived", out.len());
-        assert_eq!(drop.stats().dropped as usize, 200 - out.len());
+        assert_eq!(drop.borrow().stats().dropped as usize, 200 - out.len());
 
-        let mut corrupt = FaultInjector::new(FaultPlan { corrupt: 1.0, ..FaultPlan::default() }, 3);
-        let out = pass(&mut corrupt, &input);
+        let corrupt = injector(FaultPlan { corrupt: 1.0, ..FaultPlan::default() }, 3);
+        let out = pass(&corrupt, &input);
         assert_eq!(out.len(), 200);
         assert!(out.iter().zip(&input).all(|(a, b)| {
             let flipped: u32 = a.data.iter().zip(b.data).map(|(x, y)| (x ^ y).count_ones()).sum();
             flipped == 1
         }));
 
-        let mut dup = FaultInjector::new(FaultPlan { duplicate: 1.0, ..FaultPlan::default() }, 4);
-        assert_eq!(pass(&mut dup, &input[..5]).len(), 10);
+        let dup = injector(FaultPlan { duplicate: 1.0, ..FaultPlan::default() }, 4);
+        assert_eq!(pass(&dup, &input[..5]).len(), 10);
 
-        let mut reorder = FaultInjector::new(FaultPlan { reorder: 1.0, ..FaultPlan::default() }, 5);
-        let out = pass(&mut reorder, &input[..4]);
+        let reorder = injector(FaultPlan { reorder: 1.0, ..FaultPlan::default() }, 5);
+        let out = pass(&reorder, &input[..4]);
         assert_eq!(out, vec![input[1], input[0], input[3], input[2]]);
 
-        let mut flood = FaultInjector::new(FaultPlan { flood_per_tick: 30, ..FaultPlan::default() }, 6);
-        let out = pass(&mut flood, &input[..3]);
+        let flood = injector(FaultPlan { flood_per_tick: 30, ..FaultPlan::default() }, 6);
+        let out = pass(&flood, &input[..3]);
         assert_eq!(out.len(), 33);
         assert!(out[..30].iter().all(|f| f.id < 0x010));
     }
@@ -248,11 +317,30 @@ mod tests {
     fn a_silent_node_and_delays() {
         let joint = RawFrame::new(0x181, &[0; 8]).unwrap();
         let gripper = protocol::can::Frame::Gripper { state: Default::default(), tick: 0 }.encode().unwrap();
-        let mut silent = FaultInjector::new(FaultPlan { silent: Some(Node::Gripper), ..FaultPlan::default() }, 7);
-        assert_eq!(pass(&mut silent, &[joint, gripper, joint]), vec![joint, joint]);
+        let silent = injector(FaultPlan { silent: Some(Node::Gripper), ..FaultPlan::default() }, 7);
+        assert_eq!(pass(&silent, &[joint, gripper, joint]), vec![joint, joint]);
 
-        let mut delay = FaultInjector::new(FaultPlan { delay_ticks: 1, ..FaultPlan::default() }, 8);
-        assert!(pass(&mut delay, &[joint]).is_empty(), "delivered before its tick");
-        assert_eq!(pass(&mut delay, &[]), vec![joint], "due one SYNC later");
+        let delay = injector(FaultPlan { delay_ticks: 1, ..FaultPlan::default() }, 8);
+        assert!(pass(&delay, &[joint]).is_empty(), "delivered before its tick");
+        assert_eq!(pass(&delay, &[]), vec![joint], "due one SYNC later");
+    }
+
+    #[test]
+    fn an_armed_plan_waits_its_ticks_after_each_reset() {
+        let gripper = Frame::Gripper { state: Default::default(), tick: 0 }.encode().unwrap();
+        let inj = FaultInjector::new(FaultPlan { drop: 1.0, ..FaultPlan::default() }, 9).arm_after_reset(2).shared();
+        let reset = Frame::CellReset { seed: 1, orientation: protocol::link::OrientationRequest::Right, sequence: 1 };
+        let mut bus = InProcessBus::<4>::new();
+        let send_reset = |bus: &mut InProcessBus<4>| {
+            Faulty::new(inj.clone(), bus.endpoint(Side::Controller)).send(&reset.encode().unwrap()).unwrap();
+        };
+        send_reset(&mut bus);
+        assert_eq!(pass(&inj, &[gripper]), vec![gripper], "tick 1 of the episode: not armed yet");
+        assert!(!inj.borrow().active());
+        assert_eq!(pass(&inj, &[gripper]), vec![], "tick 2: armed");
+        assert!(inj.borrow().active());
+        assert_eq!(inj.borrow().stats().state_frames_lost, 1);
+        send_reset(&mut bus);
+        assert_eq!(pass(&inj, &[gripper]), vec![gripper], "a new episode starts unarmed");
     }
 }

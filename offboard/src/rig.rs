@@ -285,24 +285,8 @@ fn run_realtime<C: ControllerEnd + Send>(config: &RigConfig, controller_end: C) 
     let cell_config = config.cell.clone();
     let stop_cell = stop.clone();
     let cell_thread = thread::spawn(move || -> Result<(), Error> {
-        let mut nodes = CellNodes::new(Cell::new(cell_config.clone())?);
-        let step = Duration::from_secs_f64(cell_config.physics.dt);
-        let start = std::time::Instant::now();
-        let mut steps: u64 = 0;
-        while !stop_cell.load(Ordering::Relaxed) {
-            nodes.process(&mut robot_bus)?;
-            let due = (start.elapsed().as_secs_f64() / cell_config.physics.dt) as u64;
-            // Catch up in slices of 10 steps, answering the bus in between.
-            let mut done = 0;
-            while steps < due && done < 10 {
-                nodes.cell_mut().physics_step();
-                steps += 1;
-                done += 1;
-            }
-            if steps >= due {
-                thread::sleep(step);
-            }
-        }
+        let mut nodes = CellNodes::new(Cell::new(cell_config)?);
+        nodes.run_realtime(&mut robot_bus, &stop_cell, Duration::from_millis(200))?;
         Ok(())
     });
     let setup = request_realtime(40);

@@ -81,6 +81,8 @@ enum Episode {
 pub struct TickReport {
     /// The bus tick number.
     pub bus_tick: u32,
+    /// The observation this tick answered (none while no episode runs).
+    pub tag: Option<Tag>,
     /// What the controller decided (hold while no episode runs).
     pub output: TickOutput,
     /// The runner's counters after this tick.
@@ -302,6 +304,16 @@ impl<L: ControllerEnd> Runner<L> {
     pub fn finish_tick(&mut self, bus: &mut impl CanBus) -> Result<TickReport, Error> {
         self.read_bus(bus)?;
         self.drain_link()?;
+        let report = self.command(bus)?;
+        if let Some(end) = report.output.end {
+            self.reply(ControllerMsg::EpisodeEnd(end))?;
+        }
+        Ok(report)
+    }
+
+    /// Runs the tick on what this tick gathered and sends its commands (and goes idle if the
+    /// episode ends).
+    fn command(&mut self, bus: &mut impl CanBus) -> Result<TickReport, Error> {
         let input = TickInput {
             bus: self.snapshot.clone(),
             action: self.action.take(),
@@ -309,7 +321,7 @@ impl<L: ControllerEnd> Runner<L> {
             stop: core::mem::take(&mut self.stop),
         };
         self.stats.stale_actions += u64::from(input.stale_actions);
-        self.awaiting = None;
+        let tag = self.awaiting.take();
         let before = rt_heap::system_calls_on_this_thread();
         let output = self.controller.tick(&input);
         self.stats.control_path_allocations += rt_heap::system_calls_on_this_thread() - before;
@@ -319,12 +331,35 @@ impl<L: ControllerEnd> Runner<L> {
         if self.bus_tick.is_multiple_of(self.config.heartbeat_ticks) {
             self.send_frame(bus, &Frame::Heartbeat { node: Node::Controller, state: NmtState::Operational })?;
         }
-        if let Some(end) = output.end {
+        if output.end.is_some() {
             self.episode = Episode::Idle;
-            self.reply(ControllerMsg::EpisodeEnd(end))?;
         }
         self.stats.ticks += 1;
-        Ok(TickReport { bus_tick: self.bus_tick, output, stats: self.stats })
+        Ok(TickReport { bus_tick: self.bus_tick, tag, output, stats: self.stats })
+    }
+
+    /// The learner is gone (the link closed): stop a running episode in this tick, with zero
+    /// velocity commanded and the reason `Stopped`, and go idle. Nobody is told; the report of
+    /// that tick is returned. A reset in progress is simply dropped.
+    pub fn abandon_episode(&mut self, bus: &mut impl CanBus) -> Result<Option<TickReport>, Error> {
+        match self.episode {
+            Episode::Idle => Ok(None),
+            Episode::Resetting { .. } => {
+                self.episode = Episode::Idle;
+                Ok(None)
+            }
+            Episode::Running => {
+                self.action = None;
+                self.stop = true;
+                self.command(bus).map(Some)
+            }
+        }
+    }
+
+    /// A new learner replaces the one that went away; it must shake hands again.
+    pub fn reconnect(&mut self, link: L) {
+        self.link = link;
+        self.handshaken = false;
     }
 
     /// Waits for the learner's action until `timeout` (real time), handling anything else that

@@ -5,6 +5,13 @@
 //! reset done), SYNC (answered with every node's state frames, in bus order, then heartbeats every
 //! 20th tick), and commands (taken by the drives at once). The drives hold still if a SYNC passes
 //! without commands more than `command_timeout_ticks` times in a row: the nodes' own watchdog.
+//!
+//! [`CellNodes::run_realtime`] is the robot on the wall clock: it answers the bus as frames arrive
+//! and steps the physics to keep up with real time; if the SYNCs stop (the controller is gone) the
+//! drives hold after a timeout, as real drives do when their master falls silent.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use protocol::bus::CanBus;
 use protocol::can::{CommandMode, Frame, GripperState, JointIndex, NmtState, Node, Status};
@@ -121,8 +128,7 @@ impl CellNodes {
         }
         self.commands_since_sync = 0;
         if self.syncs_without_commands > self.command_timeout_ticks {
-            self.command = CellCommand { joint_velocity: [0.0; JOINTS], joint_mode: CommandMode::Hold, ..self.command };
-            self.command.gripper.mode = CommandMode::Hold;
+            self.hold_drives();
         }
     }
 
@@ -174,6 +180,67 @@ impl CellNodes {
     pub fn step_tick(&mut self) {
         self.cell.step_tick();
     }
+
+    /// Holds every drive and the gripper still.
+    fn hold_drives(&mut self) {
+        self.command = CellCommand { joint_velocity: [0.0; JOINTS], joint_mode: CommandMode::Hold, ..self.command };
+        self.command.gripper.mode = CommandMode::Hold;
+        self.cell.apply(&self.command);
+    }
+
+    /// Runs the nodes on the wall clock until `stop` is set: answers every frame as it arrives and
+    /// steps the physics (in slices of at most 10 steps, answering the bus in between) so that
+    /// simulated time keeps up with real time. With no SYNC for `sync_timeout` the drives hold.
+    pub fn run_realtime<B: CanBus>(
+        &mut self,
+        bus: &mut B,
+        stop: &AtomicBool,
+        sync_timeout: Duration,
+    ) -> Result<RealtimeStats, Error> {
+        let dt = self.cell.config().physics.dt;
+        let start = Instant::now();
+        let mut last_sync = start;
+        let mut stats = RealtimeStats::default();
+        let mut holding = false;
+        while !stop.load(Ordering::Relaxed) {
+            let events = self.process(bus)?;
+            stats.syncs += u64::from(events.syncs);
+            let now = Instant::now();
+            if events.syncs > 0 || events.resets > 0 {
+                last_sync = now;
+                holding = false;
+            } else if !holding && now.duration_since(last_sync) > sync_timeout {
+                self.hold_drives();
+                holding = true;
+                stats.sync_timeouts += 1;
+            }
+            let due = (now.duration_since(start).as_secs_f64() / dt) as u64;
+            stats.max_lag_steps = stats.max_lag_steps.max(due.saturating_sub(stats.steps));
+            let mut slice = 0;
+            while stats.steps < due && slice < 10 {
+                self.cell.physics_step();
+                stats.steps += 1;
+                slice += 1;
+            }
+            if stats.steps >= due {
+                std::thread::sleep(Duration::from_secs_f64(dt));
+            }
+        }
+        Ok(stats)
+    }
+}
+
+/// What a real-time run of the nodes did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RealtimeStats {
+    /// Physics steps taken.
+    pub steps: u64,
+    /// SYNC frames answered.
+    pub syncs: u64,
+    /// The furthest the physics fell behind the wall clock, in steps.
+    pub max_lag_steps: u64,
+    /// Times the SYNCs stopped long enough for the drives to hold.
+    pub sync_timeouts: u64,
 }
 
 /// Sends a state frame; a state that cannot be encoded becomes the node's emergency frame.

@@ -1,0 +1,634 @@
+//! The HIL suite (`hil-suite`): every case starts the robot side, `hil-controller` and one or
+//! more `hil-policy` processes on the wall clock, then checks what the controller did against
+//! the reaction DESIGN §4 asks for. Each case prints one line,
+//! `HIL-CASE <name> PASS|FAIL <detail>`, and the suite ends with `HIL-SUMMARY <passed>/<total>`.
+//!
+//! Faults between bus and controller start [`FAULT_TICK`] ticks into the episode, while the arm
+//! moves, so "hold within one tick" means something.
+
+use std::io::{BufRead, BufReader, Read};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use protocol::can::{Frame, Node};
+use rt_controller::ControllerConfig;
+
+use crate::Error;
+use crate::candump::{LogLine, read_log};
+use crate::faults::FaultPlan;
+use crate::processes::{ControllerSummary, LearnerFaults, PolicyReport, TickRecord};
+
+/// The episode tick at which bus faults start.
+pub const FAULT_TICK: u64 = 30;
+/// Bit rate the bus load is quoted against (the Sawyer's CAN runs at 1 Mbit/s).
+pub const BIT_RATE: f64 = 1e6;
+
+/// Where the robot's nodes are.
+#[derive(Debug, Clone)]
+pub enum Topology {
+    /// `hil-robot` on the same SocketCAN interface.
+    Native {
+        /// The interface.
+        iface: String,
+    },
+    /// The robot runs elsewhere (the VM runner's host); `hil-bridge` puts it on the interface.
+    Bridged {
+        /// The interface.
+        iface: String,
+        /// The robot's CAN-over-UDP address.
+        robot: SocketAddr,
+    },
+    /// No CAN at all: controller and `hil-robot` speak CAN over UDP directly (a dry run of the
+    /// suite on machines without CAN; not a HIL result).
+    Udp,
+}
+
+/// How the suite runs.
+#[derive(Debug, Clone)]
+pub struct SuiteOptions {
+    /// Where the robot is.
+    pub topology: Topology,
+    /// Directory of the HIL binaries.
+    pub bin_dir: PathBuf,
+    /// Per-case logs go here.
+    pub out: PathBuf,
+    /// Run only the cases whose name contains this.
+    pub only: Option<String>,
+}
+
+/// One case's verdict.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CaseResult {
+    /// The case.
+    pub name: String,
+    /// Whether its reaction was the one asked for.
+    pub passed: bool,
+    /// Figures, or what went wrong.
+    pub detail: String,
+}
+
+/// One learner process of a case.
+#[derive(Debug, Clone, Copy)]
+struct Learner {
+    episodes: u32,
+    seed: u32,
+    faults: LearnerFaults,
+}
+
+impl Learner {
+    const fn scripted(episodes: u32, seed: u32) -> Self {
+        Self {
+            episodes,
+            seed,
+            faults: LearnerFaults { late_from: None, late_every: 1, late_by: Duration::ZERO, die_at: None },
+        }
+    }
+}
+
+/// What a case ran and recorded.
+struct CaseRun {
+    learners: Vec<Vec<PolicyReport>>,
+    ticks: Vec<TickRecord>,
+    summary: ControllerSummary,
+    controller_log: Vec<LogLine>,
+    robot_log: Vec<LogLine>,
+}
+
+type Check = fn(&CaseRun) -> Result<String, String>;
+
+struct Case {
+    name: &'static str,
+    faults: FaultPlan,
+    learners: Vec<Learner>,
+    check: Check,
+}
+
+const NO_FAULTS: FaultPlan = FaultPlan {
+    drop: 0.0,
+    delay_ticks: 0,
+    corrupt: 0.0,
+    reorder: 0.0,
+    duplicate: 0.0,
+    silent: None,
+    flood_per_tick: 0,
+};
+
+
+const LATE_FROM: u32 = 30;
+
+/// The cases, in the order they run.
+fn cases() -> Vec<Case> {
+    vec![
+        Case { name: "episodes", faults: NO_FAULTS, learners: vec![Learner::scripted(3, 1000)], check: check_episodes },
+        Case { name: "drop-all", faults: FaultPlan { drop: 1.0, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_stale_stop },
+        Case { name: "drop-some", faults: FaultPlan { drop: 0.02, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_lossy },
+        Case { name: "delay", faults: FaultPlan { delay_ticks: 1, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_stale_stop },
+        Case { name: "corrupt", faults: FaultPlan { corrupt: 0.05, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_corrupt },
+        Case { name: "reorder", faults: FaultPlan { reorder: 1.0, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_harmless },
+        Case { name: "duplicate", faults: FaultPlan { duplicate: 1.0, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_harmless },
+        Case {
+            name: "silent-gripper",
+            faults: FaultPlan { silent: Some(Node::Gripper), ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_silent_gripper,
+        },
+        Case { name: "flood", faults: FaultPlan { flood_per_tick: 200, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_flood },
+        Case {
+            name: "late-actions",
+            faults: NO_FAULTS,
+            learners: vec![Learner {
+                faults: LearnerFaults {
+                    late_from: Some(LATE_FROM),
+                    late_every: 1,
+                    late_by: Duration::from_millis(60),
+                    die_at: None,
+                },
+                ..Learner::scripted(1, 1000)
+            }],
+            check: check_watchdog,
+        },
+        Case {
+            name: "some-late-actions",
+            faults: NO_FAULTS,
+            learners: vec![Learner {
+                faults: LearnerFaults {
+                    late_from: Some(LATE_FROM),
+                    late_every: 3,
+                    late_by: Duration::from_millis(60),
+                    die_at: None,
+                },
+                ..Learner::scripted(1, 1000)
+            }],
+            check: check_some_late,
+        },
+        Case {
+            name: "learner-dies",
+            faults: NO_FAULTS,
+            learners: vec![
+                Learner {
+                    faults: LearnerFaults {
+                        late_from: None,
+                        late_every: 1,
+                        late_by: Duration::ZERO,
+                        die_at: Some(LATE_FROM),
+                    },
+                    ..Learner::scripted(1, 1000)
+                },
+                Learner::scripted(1, 1001),
+            ],
+            check: check_learner_dies,
+        },
+    ]
+}
+
+/// Runs the suite, printing each verdict as it comes.
+pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
+    let mut results = Vec::new();
+    for case in cases() {
+        if options.only.as_deref().is_some_and(|o| !case.name.contains(o)) {
+            continue;
+        }
+        let result = match run_case(options, &case) {
+            Ok(run) => match (case.check)(&run) {
+                Ok(detail) => CaseResult { name: case.name.into(), passed: true, detail },
+                Err(detail) => CaseResult { name: case.name.into(), passed: false, detail },
+            },
+            Err(e) => CaseResult { name: case.name.into(), passed: false, detail: format!("did not run: {e}") },
+        };
+        println!("HIL-CASE {} {} {}", result.name, if result.passed { "PASS" } else { "FAIL" }, result.detail);
+        results.push(result);
+    }
+    let passed = results.iter().filter(|r| r.passed).count();
+    println!("HIL-SUMMARY {passed}/{}", results.len());
+    results
+}
+
+/// A child process that is killed if it is still running when dropped.
+struct Process {
+    name: String,
+    child: Child,
+}
+
+impl Process {
+    fn spawn(bin_dir: &Path, name: &str, args: &[String], log: &Path) -> Result<Self, Error> {
+        let stderr = std::fs::File::create(log)?;
+        let child = Command::new(bin_dir.join(name))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(stderr)
+            .spawn()
+            .map_err(|e| Error::Process(format!("cannot start {name}: {e}")))?;
+        Ok(Self { name: name.into(), child })
+    }
+
+    /// Reads stdout up to a `listening ADDR` line.
+    fn listening(&mut self) -> Result<(SocketAddr, BufReader<ChildStdout>), Error> {
+        let stdout = self.child.stdout.take().ok_or_else(|| Error::Process("no stdout".into()))?;
+        let mut reader = BufReader::new(stdout);
+        let mut line = String::new();
+        reader.read_line(&mut line)?;
+        let addr = line
+            .trim()
+            .strip_prefix("listening ")
+            .and_then(|a| a.parse().ok())
+            .ok_or_else(|| Error::Process(format!("{} did not start listening (said {line:?})", self.name)))?;
+        Ok((addr, reader))
+    }
+
+    /// Waits up to `timeout` for the exit; an exit that is not clean is an error.
+    fn wait(&mut self, timeout: Duration) -> Result<(), Error> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                return if status.success() {
+                    Ok(())
+                } else {
+                    Err(Error::Process(format!("{} exited with {status}", self.name)))
+                };
+            }
+            if Instant::now() > deadline {
+                return Err(Error::Process(format!("{} still running after {timeout:?}", self.name)));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// SIGTERM, then the clean exit.
+    fn stop(&mut self) -> Result<(), Error> {
+        // Safety: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM) };
+        self.wait(Duration::from_secs(10))
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn fault_args(plan: &FaultPlan) -> Vec<String> {
+    let mut args = vec!["--fault-after".to_string(), FAULT_TICK.to_string()];
+    let mut push = |name: &str, value: String| {
+        args.push(format!("--{name}"));
+        args.push(value);
+    };
+    push("drop", plan.drop.to_string());
+    push("delay-ticks", plan.delay_ticks.to_string());
+    push("corrupt", plan.corrupt.to_string());
+    push("reorder", plan.reorder.to_string());
+    push("duplicate", plan.duplicate.to_string());
+    push("flood", plan.flood_per_tick.to_string());
+    if let Some(node) = plan.silent {
+        push("silent-node", node.id().to_string());
+    }
+    args
+}
+
+fn learner_args(learner: &Learner, controller: SocketAddr) -> Vec<String> {
+    let mut args = vec![
+        "--connect".to_string(),
+        controller.to_string(),
+        "--episodes".into(),
+        learner.episodes.to_string(),
+        "--seed".into(),
+        learner.seed.to_string(),
+        "--orientation".into(),
+        "right".into(),
+    ];
+    let f = learner.faults;
+    if let Some(t) = f.late_from {
+        args.extend(["--late-from".into(), t.to_string(), "--late-every".into(), f.late_every.to_string()]);
+        args.extend(["--late-by-ms".into(), f.late_by.as_millis().to_string()]);
+    }
+    if let Some(t) = f.die_at {
+        args.extend(["--die-at".into(), t.to_string()]);
+    }
+    args
+}
+
+fn s(path: &Path) -> String {
+    path.display().to_string()
+}
+
+fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
+    let dir = options.out.join(case.name);
+    std::fs::create_dir_all(&dir)?;
+    let robot_log = dir.join("robot.log");
+    let controller_log = dir.join("controller.log");
+    let tick_log = dir.join("ticks.jsonl");
+    let bins = &options.bin_dir;
+    // The robot side, and how the controller reaches it.
+    let (mut robot, bus_args) = match &options.topology {
+        Topology::Native { iface } => {
+            let args = vec!["--iface".into(), iface.clone(), "--candump".into(), s(&robot_log)];
+            (Process::spawn(bins, "hil-robot", &args, &dir.join("robot.err"))?, vec!["--iface".into(), iface.clone()])
+        }
+        Topology::Bridged { iface, robot } => {
+            let args =
+                vec!["--iface".into(), iface.clone(), "--udp".into(), robot.to_string(), "--candump".into(), s(&robot_log)];
+            (Process::spawn(bins, "hil-bridge", &args, &dir.join("bridge.err"))?, vec!["--iface".into(), iface.clone()])
+        }
+        Topology::Udp => {
+            let args = vec!["--udp-bind".into(), "127.0.0.1:0".into(), "--candump".into(), s(&robot_log)];
+            let mut robot = Process::spawn(bins, "hil-robot", &args, &dir.join("robot.err"))?;
+            let (addr, _) = robot.listening()?;
+            (robot, vec!["--udp-bind".into(), "127.0.0.1:0".into(), "--udp-peer".into(), addr.to_string()])
+        }
+    };
+    let mut args = bus_args;
+    args.extend(["--listen".into(), "127.0.0.1:0".into(), "--learners".into(), case.learners.len().to_string()]);
+    args.extend(["--tick-log".into(), s(&tick_log), "--candump".into(), s(&controller_log)]);
+    args.extend(fault_args(&case.faults));
+    let mut controller = Process::spawn(bins, "hil-controller", &args, &dir.join("controller.err"))?;
+    let (address, mut controller_out) = controller.listening()?;
+    let mut learners = Vec::new();
+    for (i, learner) in case.learners.iter().enumerate() {
+        let mut policy =
+            Process::spawn(bins, "hil-policy", &learner_args(learner, address), &dir.join(format!("policy{i}.err")))?;
+        let mut stdout = String::new();
+        if let Some(out) = policy.child.stdout.as_mut() {
+            out.read_to_string(&mut stdout)?;
+        }
+        policy.wait(Duration::from_secs(60))?;
+        learners.push(stdout.lines().filter_map(|l| serde_json::from_str::<PolicyReport>(l).ok()).collect());
+    }
+    controller.wait(Duration::from_secs(20))?;
+    let mut rest = String::new();
+    controller_out.read_to_string(&mut rest)?;
+    let summary = rest
+        .lines()
+        .find_map(|l| l.strip_prefix("summary ").and_then(|j| serde_json::from_str(j).ok()))
+        .ok_or_else(|| Error::Process("hil-controller printed no summary".into()))?;
+    robot.stop()?;
+    let ticks = std::fs::read_to_string(&tick_log)?
+        .lines()
+        .map(|l| serde_json::from_str(l).map_err(|e| Error::Process(format!("tick log: {e}"))))
+        .collect::<Result<_, _>>()?;
+    let read = |p: &Path| -> Result<Vec<LogLine>, Error> { read_log(BufReader::new(std::fs::File::open(p)?)) };
+    Ok(CaseRun { learners, ticks, summary, controller_log: read(&controller_log)?, robot_log: read(&robot_log)? })
+}
+
+// ---- checks -------------------------------------------------------------------------------
+
+fn ensure(condition: bool, message: impl FnOnce() -> String) -> Result<(), String> {
+    if condition { Ok(()) } else { Err(message()) }
+}
+
+/// The single episode of a case's `learner`.
+fn only_episode(run: &CaseRun, learner: usize) -> Result<&PolicyReport, String> {
+    match run.learners.get(learner).map(Vec::as_slice) {
+        Some([report]) => Ok(report),
+        other => Err(format!("learner {learner} reported {other:?}, not one episode")),
+    }
+}
+
+/// The tick records of the episode the faults hit (from the first running tick to its end).
+fn episode_ticks(run: &CaseRun) -> &[TickRecord] {
+    let start = run.ticks.iter().position(|t| t.episode_tick.is_some()).unwrap_or(run.ticks.len());
+    let len = run.ticks[start..].iter().position(|t| t.end.is_some()).map_or(run.ticks.len() - start, |i| i + 1);
+    &run.ticks[start..start + len]
+}
+
+/// Index (in `ticks`) of the first tick with the faults active.
+fn arming(ticks: &[TickRecord]) -> Result<usize, String> {
+    ticks.iter().position(|t| t.fault_active).ok_or_else(|| "the faults never became active".to_string())
+}
+
+/// The learner was told exactly the end the controller logged.
+fn end_reported(run: &CaseRun, report: &PolicyReport) -> Result<String, String> {
+    let logged = episode_ticks(run).last().and_then(|t| t.end.clone()).unwrap_or_default();
+    ensure(logged == report.end_reason, || {
+        format!("the controller ended with {logged:?} but the learner was told {:?}", report.end_reason)
+    })?;
+    Ok(logged)
+}
+
+/// The arm moved before tick `i` and holds from `i` (or `i + 1`) on: zero velocity, a hold reason.
+fn holds_from(ticks: &[TickRecord], i: usize) -> Result<usize, String> {
+    ensure(i > 0 && ticks[i - 1].max_joint_speed > 0.0, || format!("the arm was not moving before tick {i}"))?;
+    let first = (i..ticks.len().min(i + 2))
+        .find(|&k| ticks[k].hold.is_some())
+        .ok_or_else(|| format!("no hold within one tick of the fault (tick {i}): {:?}", &ticks[i..]))?;
+    ensure(ticks[first..].iter().all(|t| t.max_joint_speed == 0.0), || "moved again after holding".into())?;
+    Ok(first - i)
+}
+
+fn check_stale_stop(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    let ticks = episode_ticks(run);
+    let armed = arming(ticks)?;
+    let lag = holds_from(ticks, armed)?;
+    let end = end_reported(run, report)?;
+    ensure(end.starts_with("fault:stalenode"), || format!("ended with {end}, not a stale-node fault"))?;
+    let stale = ControllerConfig::default().safety.stale_ticks as usize;
+    let stopped_after = ticks.len() - 1 - armed;
+    ensure(stopped_after <= stale + 1, || format!("stopped {stopped_after} ticks after the fault, limit {stale}"))?;
+    Ok(format!("held {lag} tick(s) after the fault, stopped {stopped_after} ticks later with {end}, reported"))
+}
+
+fn check_silent_gripper(run: &CaseRun) -> Result<String, String> {
+    let detail = check_stale_stop(run)?;
+    let expected = format!("fault:stalenode({})", Node::Gripper.id());
+    let end = &only_episode(run, 0)?.end_reason;
+    ensure(*end == expected, || format!("ended with {end}, expected {expected}"))?;
+    Ok(detail)
+}
+
+fn check_lossy(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    let ticks = episode_ticks(run);
+    let mut lossy = 0;
+    for pair in ticks.windows(2) {
+        let lost = pair[1].faults.state_frames_lost > pair[0].faults.state_frames_lost;
+        if lost {
+            lossy += 1;
+            ensure(pair[1].hold.is_some() && pair[1].max_joint_speed == 0.0, || {
+                format!("tick {} lost state frames but moved: {:?}", pair[1].bus_tick, pair[1])
+            })?;
+        }
+    }
+    ensure(lossy > 0, || "no tick lost a state frame".into())?;
+    let end = end_reported(run, report)?;
+    Ok(format!("{lossy} ticks lost state frames, each held zero velocity; ended with {end}, reported"))
+}
+
+fn check_corrupt(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    let ticks = episode_ticks(run);
+    let corrupted = ticks.last().map_or(0, |t| t.faults.corrupted);
+    ensure(corrupted > 0, || "nothing was corrupted".into())?;
+    let limit = rt_controller::RobotModel::sawyer_2f85()
+        .map_err(|e| e.to_string())?
+        .joints
+        .iter()
+        .fold(0.0, |m: f64, j| m.max(j.velocity));
+    let fastest = ticks.iter().fold(0.0, |m: f64, t| m.max(t.max_joint_speed));
+    ensure(fastest <= limit, || format!("commanded {fastest} rad/s, above every joint's limit {limit}"))?;
+    let end = end_reported(run, report)?;
+    let decode_errors = ticks.last().map_or(0, |t| t.decode_errors);
+    Ok(format!(
+        "{corrupted} frames corrupted, {decode_errors} refused by the decoder, fastest command {fastest:.3} rad/s \
+         (limit {limit}); ended with {end}, reported"
+    ))
+}
+
+/// Succeeds as without the fault, and no tick is held for an incomplete bus while the fault's
+/// frames arrived. (A tick whose answers all came after the state window holds too; that is
+/// timing, not the fault, and is reported.)
+fn check_harmless(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    ensure(report.success, || format!("the episode failed: {report:?}"))?;
+    let ticks = episode_ticks(run);
+    let touched = |f: &crate::processes::FaultCounts| f.reordered + f.duplicated;
+    let mut late_bus = 0;
+    for pair in ticks.windows(2) {
+        if pair[1].hold.as_deref() == Some("BusIncomplete") {
+            ensure(touched(&pair[1].faults) == touched(&pair[0].faults), || {
+                format!("tick {} held for an incomplete bus although its frames came: {:?}", pair[1].bus_tick, pair[1])
+            })?;
+            late_bus += 1;
+        }
+    }
+    let f = ticks.last().map(|t| t.faults).unwrap_or_default();
+    ensure(touched(&f) > 0, || "no frame was reordered or duplicated".into())?;
+    end_reported(run, report)?;
+    Ok(format!(
+        "succeeded at tick {} with {} frames reordered, {} duplicated, no hold caused by them \
+         ({late_bus} ticks whose answers all missed the state window)",
+        report.end_tick, f.reordered, f.duplicated
+    ))
+}
+
+fn check_flood(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    ensure(report.success, || format!("the episode failed under the flood: {report:?}"))?;
+    let last = run.ticks.last().ok_or("no ticks")?;
+    ensure(last.faults.flooded > 0, || "nothing was flooded".into())?;
+    ensure(last.decode_errors == last.faults.flooded, || {
+        format!("{} flood frames but {} decode errors: some were taken for real", last.faults.flooded, last.decode_errors)
+    })?;
+    end_reported(run, report)?;
+    Ok(format!("succeeded at tick {}; all {} flood frames ignored", report.end_tick, last.faults.flooded))
+}
+
+/// The first tick of the episode at or after `tick`.
+fn at_episode_tick(ticks: &[TickRecord], tick: u32) -> Result<usize, String> {
+    ticks
+        .iter()
+        .position(|t| t.episode_tick.is_some_and(|e| e >= tick))
+        .ok_or_else(|| format!("the episode never reached tick {tick}"))
+}
+
+fn check_watchdog(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    let ticks = episode_ticks(run);
+    let first_late = at_episode_tick(ticks, LATE_FROM)?;
+    let lag = holds_from(ticks, first_late)?;
+    ensure(ticks[first_late + lag].hold.as_deref() == Some("MissingAction"), || {
+        format!("held for {:?}, not a missing action", ticks[first_late + lag].hold)
+    })?;
+    let end = end_reported(run, report)?;
+    ensure(end == "watchdog", || format!("ended with {end}, not the watchdog"))?;
+    let k = ControllerConfig::default().safety.watchdog_ticks as usize;
+    let after = ticks.len() - first_late;
+    ensure(after <= k + 1, || format!("the watchdog fired {after} ticks after the first late action (K = {k})"))?;
+    Ok(format!("held {lag} tick(s) after the first late action, watchdog after {after} ticks (K = {k}), reported"))
+}
+
+fn check_some_late(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    ensure(report.success, || format!("the episode failed: {report:?}"))?;
+    ensure(report.end_reason != "watchdog", || "the watchdog fired on intermittent lateness".into())?;
+    let ticks = episode_ticks(run);
+    let missing = ticks.iter().filter(|t| t.hold.as_deref() == Some("MissingAction")).count();
+    ensure(missing > 0, || "no tick held for a late action".into())?;
+    ensure(missing as u32 == report.actions_missed, || {
+        format!("{missing} ticks held but the controller counted {} missed", report.actions_missed)
+    })?;
+    Ok(format!("{missing} late actions each held zero velocity for their tick; still succeeded at tick {}", report.end_tick))
+}
+
+fn check_learner_dies(run: &CaseRun) -> Result<String, String> {
+    ensure(run.learners.first().is_some_and(Vec::is_empty), || "the dying learner reported an episode".into())?;
+    let lost = run
+        .ticks
+        .iter()
+        .position(|t| t.end.as_deref() == Some("learner_lost"))
+        .ok_or("the controller never noticed the learner was gone")?;
+    let record = &run.ticks[lost];
+    ensure(record.max_joint_speed == 0.0 && record.hold.is_some(), || format!("no hold when the learner vanished: {record:?}"))?;
+    let at = record.episode_tick.unwrap_or(0);
+    ensure(at <= LATE_FROM + 1, || format!("noticed at episode tick {at}, the learner died at {LATE_FROM}"))?;
+    ensure(lost > 0 && run.ticks[lost - 1].max_joint_speed > 0.0, || "the arm was not moving when the learner died".into())?;
+    let second = only_episode(run, 1)?;
+    ensure(second.success, || format!("the next learner's episode failed: {second:?}"))?;
+    ensure(run.summary.learners_lost == 1, || format!("{} learners counted lost", run.summary.learners_lost))?;
+    Ok(format!("stopped at episode tick {at} with zero velocity; the next learner succeeded at tick {}", second.end_tick))
+}
+
+/// Frames per sender side, so two observers' logs compare despite interleaving.
+fn split_by_sender(log: &[LogLine]) -> (Vec<protocol::can::RawFrame>, Vec<protocol::can::RawFrame>) {
+    let from_controller = |l: &&LogLine| Frame::decode(&l.frame).is_ok_and(|f| f.sender() == Node::Controller);
+    let ours = log.iter().filter(from_controller).map(|l| l.frame).collect();
+    let theirs = log.iter().filter(|l| !from_controller(l)).map(|l| l.frame).collect();
+    (ours, theirs)
+}
+
+/// Bits of a classic base frame on the wire, without stuffing: 47 of framing plus the data.
+fn frame_bits(line: &LogLine) -> f64 {
+    47.0 + 8.0 * f64::from(line.frame.len)
+}
+
+fn check_episodes(run: &CaseRun) -> Result<String, String> {
+    let reports = run.learners.first().ok_or("no learner")?;
+    ensure(reports.len() == 3, || format!("{} episodes reported, not 3", reports.len()))?;
+    ensure(reports.iter().all(|r| r.success), || format!("not every episode succeeded: {reports:?}"))?;
+    ensure(run.summary.overruns == 0, || format!("{} missed deadlines", run.summary.overruns))?;
+    // The candump logs of the two ends parse and agree frame for frame, per direction.
+    let (c_sent, c_received) = split_by_sender(&run.controller_log);
+    let (r_received, r_sent) = split_by_sender(&run.robot_log);
+    ensure(!c_sent.is_empty() && !c_received.is_empty(), || "the controller's candump log is empty".into())?;
+    // The robot side may see a few more of the controller's last frames after the controller
+    // stopped logging, never fewer or different ones.
+    ensure(r_received.starts_with(&c_sent), || {
+        let first = c_sent.iter().zip(&r_received).position(|(a, b)| a != b);
+        format!(
+            "the robot did not receive what the controller sent: {} sent, {} received, first difference at {first:?}",
+            c_sent.len(),
+            r_received.len()
+        )
+    })?;
+    ensure(c_received == r_sent[..c_received.len().min(r_sent.len())] && r_sent.len() >= c_received.len(), || {
+        "the controller did not receive what the robot sent".into()
+    })?;
+    let span_us = match (run.controller_log.first(), run.controller_log.last()) {
+        (Some(a), Some(b)) => b.timestamp_us.saturating_sub(a.timestamp_us),
+        _ => 0,
+    };
+    let bits: f64 = run.controller_log.iter().map(frame_bits).sum();
+    let load = if span_us > 0 { bits / (span_us as f64 * 1e-6) / BIT_RATE } else { 0.0 };
+    let ticks: Vec<String> = reports.iter().map(|r| r.end_tick.to_string()).collect();
+    let s = &run.summary;
+    Ok(format!(
+        "3/3 succeeded (ticks {}), {} missed deadlines in {} ticks, wake-up lateness p50 {} / p99 {} / max {} µs, \
+         bus load {:.1} % of 1 Mbit/s ({} frames in {:.1} s), candump logs agree ({} + {} frames)",
+        ticks.join(", "),
+        s.overruns,
+        s.ticks,
+        s.lateness_p50_us,
+        s.lateness_p99_us,
+        s.lateness_max_us,
+        load * 100.0,
+        run.controller_log.len(),
+        span_us as f64 * 1e-6,
+        c_sent.len(),
+        c_received.len()
+    ))
+}

@@ -64,6 +64,10 @@ pub struct FaultInjector {
     arm_after: Option<u64>,
     /// SYNCs since the last cell reset.
     episode_ticks: u64,
+    /// The tick byte of the last SYNC.
+    sync_tick: u8,
+    /// Ids of this tick's state frames handed to the controller so far.
+    delivered: Vec<u16>,
 }
 
 impl FaultInjector {
@@ -79,6 +83,8 @@ impl FaultInjector {
             stats: FaultStats::default(),
             arm_after: None,
             episode_ticks: 0,
+            sync_tick: 0,
+            delivered: Vec::new(),
         }
     }
 
@@ -92,6 +98,12 @@ impl FaultInjector {
     /// Whether the plan applies now.
     pub fn active(&self) -> bool {
         self.arm_after.is_none_or(|t| self.episode_ticks >= t)
+    }
+
+    /// How many distinct state frames of the current tick have been handed to the controller:
+    /// all of them means the controller had what it needed, whatever the faults did.
+    pub fn state_frames_delivered(&self) -> usize {
+        self.delivered.len()
     }
 
     /// Shares the injector so it can sit in front of a bus and still be read.
@@ -120,12 +132,16 @@ impl FaultInjector {
     fn on_sent(&mut self, frame: &RawFrame) {
         match Frame::decode(frame) {
             Ok(Frame::CellReset { .. }) => self.episode_ticks = 0,
-            Ok(Frame::Sync { .. }) => self.on_sync(),
+            Ok(Frame::Sync { tick }) => {
+                self.sync_tick = tick as u8;
+                self.on_sync();
+            }
             _ => {}
         }
     }
 
     fn on_sync(&mut self) {
+        self.delivered.clear();
         self.tick += 1;
         self.episode_ticks += 1;
         if self.active() {
@@ -154,7 +170,7 @@ impl FaultInjector {
         }
         let p = self.plan;
         let decoded = Frame::decode(&frame);
-        let is_state = decoded.as_ref().is_ok_and(is_state_frame);
+        let is_state = decoded.as_ref().ok().and_then(state_tick).is_some();
         let silenced = p.silent.is_some_and(|node| decoded.is_ok_and(|f| f.sender() == node));
         if silenced || (p.drop > 0.0 && self.uniform() < p.drop) {
             self.stats.dropped += 1;
@@ -189,18 +205,19 @@ impl FaultInjector {
     }
 }
 
-/// Whether a frame carries a node's per-tick state (what the controller needs every tick).
-fn is_state_frame(frame: &Frame) -> bool {
-    matches!(
-        frame,
-        Frame::JointState { .. }
-            | Frame::JointTorque { .. }
-            | Frame::Gripper { .. }
-            | Frame::WristForce { .. }
-            | Frame::WristTorque { .. }
-            | Frame::PegPosition { .. }
-            | Frame::PegOrientation { .. }
-    )
+/// The tick byte of a frame that carries a node's per-tick state (what the controller needs
+/// every tick); `None` for every other frame.
+fn state_tick(frame: &Frame) -> Option<u8> {
+    match *frame {
+        Frame::JointState { tick, .. }
+        | Frame::JointTorque { tick, .. }
+        | Frame::Gripper { tick, .. }
+        | Frame::WristForce { tick, .. }
+        | Frame::WristTorque { tick, .. }
+        | Frame::PegPosition { tick, .. }
+        | Frame::PegOrientation { tick, .. } => Some(tick),
+        _ => None,
+    }
 }
 
 /// An injector in front of a bus endpoint.
@@ -243,7 +260,15 @@ impl<B: CanBus> CanBus for Faulty<B> {
                 }
             }
         }
-        Ok(injector.ready.pop_front())
+        let frame = injector.ready.pop_front();
+        if let Some(f) = &frame
+            && let Ok(decoded) = Frame::decode(f)
+            && state_tick(&decoded) == Some(injector.sync_tick)
+            && !injector.delivered.contains(&f.id)
+        {
+            injector.delivered.push(f.id);
+        }
+        Ok(frame)
     }
 }
 

@@ -180,6 +180,8 @@ pub struct TickRecord {
     pub fault_active: bool,
     /// The injector's counters so far.
     pub faults: FaultCounts,
+    /// Distinct state frames of this tick handed to the controller by the time it decided.
+    pub state_frames_delivered: usize,
     /// Frames the controller could not decode, so far.
     pub decode_errors: u64,
     /// Actions that came late or for another tick, so far.
@@ -248,6 +250,7 @@ fn tick_record(report: &TickReport, injector: &FaultInjector, end: Option<String
         max_joint_speed: out.joint_velocity.iter().fold(0.0, |m: f64, v| m.max(v.abs())),
         fault_active: injector.active(),
         faults: injector.stats().into(),
+        state_frames_delivered: injector.state_frames_delivered(),
         decode_errors: report.stats.bus_decode_errors,
         stale_actions: report.stats.stale_actions,
     }

@@ -22,6 +22,9 @@ use crate::processes::{ControllerSummary, LearnerFaults, PolicyReport, TickRecor
 
 /// The episode tick at which bus faults start.
 pub const FAULT_TICK: u64 = 30;
+/// State frames every tick carries: position and torque of 7 joints, the gripper, force and
+/// torque of the wrist, position and orientation of the peg.
+pub const STATE_FRAMES_PER_TICK: usize = 2 * protocol::can::JointIndex::COUNT + 1 + 2 + 2;
 /// Bit rate the bus load is quoted against (the Sawyer's CAN runs at 1 Mbit/s).
 pub const BIT_RATE: f64 = 1e6;
 
@@ -115,26 +118,59 @@ const NO_FAULTS: FaultPlan = FaultPlan {
     flood_per_tick: 0,
 };
 
-
 const LATE_FROM: u32 = 30;
 
 /// The cases, in the order they run.
 fn cases() -> Vec<Case> {
     vec![
-        Case { name: "episodes", faults: NO_FAULTS, learners: vec![Learner::scripted(3, 1000)], check: check_episodes },
-        Case { name: "drop-all", faults: FaultPlan { drop: 1.0, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_stale_stop },
-        Case { name: "drop-some", faults: FaultPlan { drop: 0.02, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_lossy },
-        Case { name: "delay", faults: FaultPlan { delay_ticks: 1, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_stale_stop },
-        Case { name: "corrupt", faults: FaultPlan { corrupt: 0.05, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_corrupt },
-        Case { name: "reorder", faults: FaultPlan { reorder: 1.0, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_harmless },
-        Case { name: "duplicate", faults: FaultPlan { duplicate: 1.0, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_harmless },
+        Case {
+            name: "drop-all",
+            faults: FaultPlan { drop: 1.0, ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_stale_stop,
+        },
+        Case {
+            name: "drop-some",
+            faults: FaultPlan { drop: 0.02, ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_lossy,
+        },
+        Case {
+            name: "delay",
+            faults: FaultPlan { delay_ticks: 1, ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_stale_stop,
+        },
+        Case {
+            name: "corrupt",
+            faults: FaultPlan { corrupt: 0.05, ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_corrupt,
+        },
+        Case {
+            name: "reorder",
+            faults: FaultPlan { reorder: 1.0, ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_harmless,
+        },
+        Case {
+            name: "duplicate",
+            faults: FaultPlan { duplicate: 1.0, ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_harmless,
+        },
         Case {
             name: "silent-gripper",
             faults: FaultPlan { silent: Some(Node::Gripper), ..NO_FAULTS },
             learners: vec![Learner::scripted(1, 1000)],
             check: check_silent_gripper,
         },
-        Case { name: "flood", faults: FaultPlan { flood_per_tick: 200, ..NO_FAULTS }, learners: vec![Learner::scripted(1, 1000)], check: check_flood },
+        Case {
+            name: "flood",
+            faults: FaultPlan { flood_per_tick: 200, ..NO_FAULTS },
+            learners: vec![Learner::scripted(1, 1000)],
+            check: check_flood,
+        },
         Case {
             name: "late-actions",
             faults: NO_FAULTS,
@@ -180,11 +216,26 @@ fn cases() -> Vec<Case> {
             ],
             check: check_learner_dies,
         },
+        // Last: under software emulation the first runs of the binaries are slowed by qemu
+        // translating their code, which would count against the deadlines measured here.
+        Case { name: "episodes", faults: NO_FAULTS, learners: vec![Learner::scripted(3, 1000)], check: check_episodes },
     ]
 }
 
-/// Runs the suite, printing each verdict as it comes.
+/// Runs the suite, printing each verdict as it comes. A plain episode runs first, unjudged:
+/// under software emulation the first runs of the binaries are slowed by qemu translating their
+/// code, which says nothing about the controller.
 pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
+    let warm_up = Case {
+        name: "warm-up",
+        faults: NO_FAULTS,
+        learners: vec![Learner::scripted(1, 999)],
+        check: |_| Ok(String::new()),
+    };
+    match run_case(options, &warm_up) {
+        Ok(run) => println!("HIL-WARMUP {:?}", run.learners.first()),
+        Err(e) => println!("HIL-WARMUP failed: {e}"),
+    }
     let mut results = Vec::new();
     for case in cases() {
         if options.only.as_deref().is_some_and(|o| !case.name.contains(o)) {
@@ -209,6 +260,7 @@ pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
 struct Process {
     name: String,
     child: Child,
+    log: PathBuf,
 }
 
 impl Process {
@@ -221,7 +273,7 @@ impl Process {
             .stderr(stderr)
             .spawn()
             .map_err(|e| Error::Process(format!("cannot start {name}: {e}")))?;
-        Ok(Self { name: name.into(), child })
+        Ok(Self { name: name.into(), child, log: log.to_path_buf() })
     }
 
     /// Reads stdout up to a `listening ADDR` line.
@@ -246,7 +298,9 @@ impl Process {
                 return if status.success() {
                     Ok(())
                 } else {
-                    Err(Error::Process(format!("{} exited with {status}", self.name)))
+                    let said = std::fs::read_to_string(&self.log).unwrap_or_default();
+                    let tail: String = said.chars().rev().take(300).collect::<Vec<_>>().into_iter().rev().collect();
+                    Err(Error::Process(format!("{} exited with {status}: {}", self.name, tail.trim())))
                 };
             }
             if Instant::now() > deadline {
@@ -331,8 +385,14 @@ fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
             (Process::spawn(bins, "hil-robot", &args, &dir.join("robot.err"))?, vec!["--iface".into(), iface.clone()])
         }
         Topology::Bridged { iface, robot } => {
-            let args =
-                vec!["--iface".into(), iface.clone(), "--udp".into(), robot.to_string(), "--candump".into(), s(&robot_log)];
+            let args = vec![
+                "--iface".into(),
+                iface.clone(),
+                "--udp".into(),
+                robot.to_string(),
+                "--candump".into(),
+                s(&robot_log),
+            ];
             (Process::spawn(bins, "hil-bridge", &args, &dir.join("bridge.err"))?, vec!["--iface".into(), iface.clone()])
         }
         Topology::Udp => {
@@ -479,29 +539,26 @@ fn check_corrupt(run: &CaseRun) -> Result<String, String> {
     ))
 }
 
-/// Succeeds as without the fault, and no tick is held for an incomplete bus while the fault's
-/// frames arrived. (A tick whose answers all came after the state window holds too; that is
-/// timing, not the fault, and is reported.)
+/// Succeeds as without the fault, and no tick is held for an incomplete bus when every state
+/// frame of that tick had reached the controller. (A tick whose answers came after the state
+/// window holds too; that is the bus's timing, not the fault, and is reported.)
 fn check_harmless(run: &CaseRun) -> Result<String, String> {
     let report = only_episode(run, 0)?;
     ensure(report.success, || format!("the episode failed: {report:?}"))?;
     let ticks = episode_ticks(run);
-    let touched = |f: &crate::processes::FaultCounts| f.reordered + f.duplicated;
     let mut late_bus = 0;
-    for pair in ticks.windows(2) {
-        if pair[1].hold.as_deref() == Some("BusIncomplete") {
-            ensure(touched(&pair[1].faults) == touched(&pair[0].faults), || {
-                format!("tick {} held for an incomplete bus although its frames came: {:?}", pair[1].bus_tick, pair[1])
-            })?;
-            late_bus += 1;
-        }
+    for t in ticks.iter().filter(|t| t.hold.as_deref() == Some("BusIncomplete")) {
+        ensure(t.state_frames_delivered < STATE_FRAMES_PER_TICK, || {
+            format!("tick {} held for an incomplete bus although all its state frames came: {t:?}", t.bus_tick)
+        })?;
+        late_bus += 1;
     }
     let f = ticks.last().map(|t| t.faults).unwrap_or_default();
-    ensure(touched(&f) > 0, || "no frame was reordered or duplicated".into())?;
+    ensure(f.reordered + f.duplicated > 0, || "no frame was reordered or duplicated".into())?;
     end_reported(run, report)?;
     Ok(format!(
         "succeeded at tick {} with {} frames reordered, {} duplicated, no hold caused by them \
-         ({late_bus} ticks whose answers all missed the state window)",
+         ({late_bus} ticks whose answers missed the state window held)",
         report.end_tick, f.reordered, f.duplicated
     ))
 }
@@ -512,7 +569,10 @@ fn check_flood(run: &CaseRun) -> Result<String, String> {
     let last = run.ticks.last().ok_or("no ticks")?;
     ensure(last.faults.flooded > 0, || "nothing was flooded".into())?;
     ensure(last.decode_errors == last.faults.flooded, || {
-        format!("{} flood frames but {} decode errors: some were taken for real", last.faults.flooded, last.decode_errors)
+        format!(
+            "{} flood frames but {} decode errors: some were taken for real",
+            last.faults.flooded, last.decode_errors
+        )
     })?;
     end_reported(run, report)?;
     Ok(format!("succeeded at tick {}; all {} flood frames ignored", report.end_tick, last.faults.flooded))
@@ -552,7 +612,10 @@ fn check_some_late(run: &CaseRun) -> Result<String, String> {
     ensure(missing as u32 == report.actions_missed, || {
         format!("{missing} ticks held but the controller counted {} missed", report.actions_missed)
     })?;
-    Ok(format!("{missing} late actions each held zero velocity for their tick; still succeeded at tick {}", report.end_tick))
+    Ok(format!(
+        "{missing} late actions each held zero velocity for their tick; still succeeded at tick {}",
+        report.end_tick
+    ))
 }
 
 fn check_learner_dies(run: &CaseRun) -> Result<String, String> {
@@ -563,14 +626,21 @@ fn check_learner_dies(run: &CaseRun) -> Result<String, String> {
         .position(|t| t.end.as_deref() == Some("learner_lost"))
         .ok_or("the controller never noticed the learner was gone")?;
     let record = &run.ticks[lost];
-    ensure(record.max_joint_speed == 0.0 && record.hold.is_some(), || format!("no hold when the learner vanished: {record:?}"))?;
+    ensure(record.max_joint_speed == 0.0 && record.hold.is_some(), || {
+        format!("no hold when the learner vanished: {record:?}")
+    })?;
     let at = record.episode_tick.unwrap_or(0);
     ensure(at <= LATE_FROM + 1, || format!("noticed at episode tick {at}, the learner died at {LATE_FROM}"))?;
-    ensure(lost > 0 && run.ticks[lost - 1].max_joint_speed > 0.0, || "the arm was not moving when the learner died".into())?;
+    ensure(lost > 0 && run.ticks[lost - 1].max_joint_speed > 0.0, || {
+        "the arm was not moving when the learner died".into()
+    })?;
     let second = only_episode(run, 1)?;
     ensure(second.success, || format!("the next learner's episode failed: {second:?}"))?;
     ensure(run.summary.learners_lost == 1, || format!("{} learners counted lost", run.summary.learners_lost))?;
-    Ok(format!("stopped at episode tick {at} with zero velocity; the next learner succeeded at tick {}", second.end_tick))
+    Ok(format!(
+        "stopped at episode tick {at} with zero velocity; the next learner succeeded at tick {}",
+        second.end_tick
+    ))
 }
 
 /// Frames per sender side, so two observers' logs compare despite interleaving.
@@ -581,6 +651,11 @@ fn split_by_sender(log: &[LogLine]) -> (Vec<protocol::can::RawFrame>, Vec<protoc
     (ours, theirs)
 }
 
+/// Whether `needle` appears in `haystack` as one contiguous run.
+fn contains_run<T: PartialEq>(haystack: &[T], needle: &[T]) -> bool {
+    needle.is_empty() || haystack.windows(needle.len()).any(|w| w == needle)
+}
+
 /// Bits of a classic base frame on the wire, without stuffing: 47 of framing plus the data.
 fn frame_bits(line: &LogLine) -> f64 {
     47.0 + 8.0 * f64::from(line.frame.len)
@@ -588,26 +663,8 @@ fn frame_bits(line: &LogLine) -> f64 {
 
 fn check_episodes(run: &CaseRun) -> Result<String, String> {
     let reports = run.learners.first().ok_or("no learner")?;
-    ensure(reports.len() == 3, || format!("{} episodes reported, not 3", reports.len()))?;
-    ensure(reports.iter().all(|r| r.success), || format!("not every episode succeeded: {reports:?}"))?;
-    ensure(run.summary.overruns == 0, || format!("{} missed deadlines", run.summary.overruns))?;
-    // The candump logs of the two ends parse and agree frame for frame, per direction.
     let (c_sent, c_received) = split_by_sender(&run.controller_log);
     let (r_received, r_sent) = split_by_sender(&run.robot_log);
-    ensure(!c_sent.is_empty() && !c_received.is_empty(), || "the controller's candump log is empty".into())?;
-    // The robot side may see a few more of the controller's last frames after the controller
-    // stopped logging, never fewer or different ones.
-    ensure(r_received.starts_with(&c_sent), || {
-        let first = c_sent.iter().zip(&r_received).position(|(a, b)| a != b);
-        format!(
-            "the robot did not receive what the controller sent: {} sent, {} received, first difference at {first:?}",
-            c_sent.len(),
-            r_received.len()
-        )
-    })?;
-    ensure(c_received == r_sent[..c_received.len().min(r_sent.len())] && r_sent.len() >= c_received.len(), || {
-        "the controller did not receive what the robot sent".into()
-    })?;
     let span_us = match (run.controller_log.first(), run.controller_log.last()) {
         (Some(a), Some(b)) => b.timestamp_us.saturating_sub(a.timestamp_us),
         _ => 0,
@@ -616,9 +673,12 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
     let load = if span_us > 0 { bits / (span_us as f64 * 1e-6) / BIT_RATE } else { 0.0 };
     let ticks: Vec<String> = reports.iter().map(|r| r.end_tick.to_string()).collect();
     let s = &run.summary;
-    Ok(format!(
-        "3/3 succeeded (ticks {}), {} missed deadlines in {} ticks, wake-up lateness p50 {} / p99 {} / max {} µs, \
-         bus load {:.1} % of 1 Mbit/s ({} frames in {:.1} s), candump logs agree ({} + {} frames)",
+    let figures = format!(
+        "{}/{} succeeded (ticks {}), {} missed deadlines in {} ticks, wake-up lateness p50 {} / p99 {} / max {} µs, \
+         bus load {:.1} % of 1 Mbit/s ({} frames in {:.1} s), candump: controller sent {} / robot side got {}, \
+         robot side sent {} / controller got {}",
+        reports.iter().filter(|r| r.success).count(),
+        reports.len(),
         ticks.join(", "),
         s.overruns,
         s.ticks,
@@ -629,6 +689,23 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
         run.controller_log.len(),
         span_us as f64 * 1e-6,
         c_sent.len(),
-        c_received.len()
-    ))
+        r_received.len(),
+        r_sent.len(),
+        c_received.len(),
+    );
+    let verdict = (|| {
+        ensure(reports.len() == 3, || "not 3 episodes".into())?;
+        ensure(reports.iter().all(|r| r.success), || "not every episode succeeded".into())?;
+        ensure(run.summary.overruns == 0, || "deadlines were missed".into())?;
+        ensure(!c_sent.is_empty() && !c_received.is_empty(), || "the controller's candump log is empty".into())?;
+        // Each end's log holds the other's frames as one unbroken run: nothing lost, altered,
+        // reordered or invented in between. (Either end may log a few frames the other was not
+        // yet, or no longer, listening for.)
+        ensure(contains_run(&r_received, &c_sent), || "the robot did not receive what the controller sent".into())?;
+        ensure(contains_run(&r_sent, &c_received), || "the controller did not receive what the robot sent".into())
+    })();
+    match verdict {
+        Ok(()) => Ok(figures),
+        Err(e) => Err(format!("{e}; {figures}")),
+    }
 }

@@ -58,9 +58,27 @@ pub struct SocketCanBus {
 impl SocketCanBus {
     /// Opens `interface` (which must exist and be up).
     pub fn open(interface: &str) -> Result<Self, Error> {
-        let socket =
-            CanSocket::open(interface).map_err(|e| Error::NoCan(format!("cannot open CAN interface {interface}: {e}")))?;
+        let socket = CanSocket::open(interface)
+            .map_err(|e| Error::NoCan(format!("cannot open CAN interface {interface}: {e}")))?;
         socket.set_nonblocking(true)?;
+        // A deep receive queue, so a stall of the reader (a slow guest, a page fault) delays
+        // frames instead of losing them: SO_RCVBUFFORCE where privileged, else up to rmem_max.
+        let size: libc::c_int = 4 << 20;
+        for option in [libc::SO_RCVBUFFORCE, libc::SO_RCVBUF] {
+            // Safety: setsockopt on our own descriptor with a valid int.
+            let done = unsafe {
+                libc::setsockopt(
+                    socket.as_raw_fd(),
+                    libc::SOL_SOCKET,
+                    option,
+                    (&size as *const libc::c_int).cast(),
+                    std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+                )
+            };
+            if done == 0 {
+                break;
+            }
+        }
         Ok(Self { socket })
     }
 

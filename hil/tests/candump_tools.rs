@@ -27,10 +27,6 @@ fn logged_tick() -> (Vec<RawFrame>, Vec<u8>) {
     (frames, log)
 }
 
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02X}")).collect()
-}
-
 fn tool(name: &str, args: &[&str], input: &[u8]) -> String {
     let mut child = Command::new(name)
         .args(args)

@@ -501,22 +501,36 @@ fn check_silent_gripper(run: &CaseRun) -> Result<String, String> {
     Ok(detail)
 }
 
-fn check_lossy(run: &CaseRun) -> Result<String, String> {
-    let report = only_episode(run, 0)?;
-    let ticks = episode_ticks(run);
-    let mut lossy = 0;
-    for pair in ticks.windows(2) {
-        let lost = pair[1].faults.state_frames_lost > pair[0].faults.state_frames_lost;
-        if lost {
-            lossy += 1;
-            ensure(pair[1].hold.is_some() && pair[1].max_joint_speed == 0.0, || {
-                format!("tick {} lost state frames but moved: {:?}", pair[1].bus_tick, pair[1])
+/// Every running tick held zero velocity exactly when some of its state frames had not reached
+/// the controller, and acted otherwise; returns how many ticks were incomplete.
+fn holds_exactly_when_incomplete(ticks: &[TickRecord]) -> Result<usize, String> {
+    let mut incomplete = 0;
+    for t in ticks.iter().filter(|t| t.end.is_none()) {
+        if t.state_frames_delivered < STATE_FRAMES_PER_TICK {
+            incomplete += 1;
+            ensure(t.hold.is_some() && t.max_joint_speed == 0.0, || {
+                format!("tick {} missed state frames but moved: {t:?}", t.bus_tick)
+            })?;
+        } else {
+            ensure(t.hold.as_deref() != Some("BusIncomplete"), || {
+                format!("tick {} held for an incomplete bus although all its state frames came: {t:?}", t.bus_tick)
             })?;
         }
     }
-    ensure(lossy > 0, || "no tick lost a state frame".into())?;
+    Ok(incomplete)
+}
+
+fn check_lossy(run: &CaseRun) -> Result<String, String> {
+    let report = only_episode(run, 0)?;
+    let ticks = episode_ticks(run);
+    let incomplete = holds_exactly_when_incomplete(ticks)?;
+    let lost = ticks.last().map_or(0, |t| t.faults.state_frames_lost);
+    ensure(lost > 0 && incomplete > 0, || "no tick lost a state frame".into())?;
     let end = end_reported(run, report)?;
-    Ok(format!("{lossy} ticks lost state frames, each held zero velocity; ended with {end}, reported"))
+    Ok(format!(
+        "{lost} state frames dropped; the {incomplete} ticks missing some held zero velocity, the rest acted; \
+         ended with {end}, reported"
+    ))
 }
 
 fn check_corrupt(run: &CaseRun) -> Result<String, String> {
@@ -539,20 +553,14 @@ fn check_corrupt(run: &CaseRun) -> Result<String, String> {
     ))
 }
 
-/// Succeeds as without the fault, and no tick is held for an incomplete bus when every state
-/// frame of that tick had reached the controller. (A tick whose answers came after the state
-/// window holds too; that is the bus's timing, not the fault, and is reported.)
+/// Succeeds as without the fault, and holds only on ticks whose state frames had not all
+/// reached the controller. (Those are the bus's timing, answers after the state window, not the
+/// fault; they are reported.)
 fn check_harmless(run: &CaseRun) -> Result<String, String> {
     let report = only_episode(run, 0)?;
     ensure(report.success, || format!("the episode failed: {report:?}"))?;
     let ticks = episode_ticks(run);
-    let mut late_bus = 0;
-    for t in ticks.iter().filter(|t| t.hold.as_deref() == Some("BusIncomplete")) {
-        ensure(t.state_frames_delivered < STATE_FRAMES_PER_TICK, || {
-            format!("tick {} held for an incomplete bus although all its state frames came: {t:?}", t.bus_tick)
-        })?;
-        late_bus += 1;
-    }
+    let late_bus = holds_exactly_when_incomplete(ticks)?;
     let f = ticks.last().map(|t| t.faults).unwrap_or_default();
     ensure(f.reordered + f.duplicated > 0, || "no frame was reordered or duplicated".into())?;
     end_reported(run, report)?;

@@ -4,6 +4,7 @@
 mod error;
 pub mod expert;
 pub mod frames;
+pub mod learner;
 pub mod policy;
 pub mod pose;
 pub mod recording;

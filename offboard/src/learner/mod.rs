@@ -7,7 +7,8 @@
 //! - [`retrace`]: the off-policy critic targets;
 //! - [`scheduler`]: SAC-X's intention schedulers, SAC-Q and SAC-U.
 //!
-//! Still to come: the networks and the M-step (on burn), the agent interface and checkpoints.
+//! Still to come: the networks and the M-step (on the network library `benches/nn-update-step`
+//! is there to choose), the agent interface and checkpoints.
 
 pub mod dual;
 pub mod estep;

@@ -1,5 +1,5 @@
 """One MPO update step of the paper's networks in PyTorch, to compare with the Rust benchmark
-(`cargo run --manifest-path benches/nn-update-step/Cargo.toml`) side by side on the same machine.
+(`cargo run --release --manifest-path benches/nn-update-step/Cargo.toml`) side by side on the same machine.
 
 Networks (paper, appendix "MPO"): policy and critic 256-256, the first layer followed by layer
 normalisation and tanh, then ELU. Batch 512, 20 action samples per state, observation = three

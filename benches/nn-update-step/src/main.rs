@@ -4,14 +4,18 @@
 //! passes and both Adam steps, at batch 512. Prints the median of 30 timed steps, and the
 //! median time of the two phases before the policy update.
 
-use burn::backend::{Autodiff, NdArray};
+use burn::backend::Autodiff;
 use burn::module::{AutodiffModule, Module};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor, activation};
 
-type Train = Autodiff<NdArray<f32>>;
+#[cfg(not(feature = "tch"))]
+type Inner = burn::backend::NdArray<f32>;
+#[cfg(feature = "tch")]
+type Inner = burn::backend::LibTorch<f32>;
+type Train = Autodiff<Inner>;
 const OBS: usize = 168;
 const ACT: usize = 5;
 const HIDDEN: usize = 256;
@@ -74,7 +78,13 @@ fn log_prob<B: Backend>(x: Tensor<B, 3>, mean: Tensor<B, 3>, std: Tensor<B, 3>) 
 }
 
 fn main() {
-    let backend = if cfg!(feature = "openblas") { "ndarray + OpenBLAS" } else { "ndarray (matrixmultiply)" };
+    let backend = if cfg!(feature = "tch") {
+        "tch (libtorch)"
+    } else if cfg!(feature = "openblas") {
+        "ndarray + OpenBLAS"
+    } else {
+        "ndarray (matrixmultiply)"
+    };
     let d = Default::default();
     let mut policy: Policy<Train> = Policy::new(&d);
     let mut critic: Critic<Train> = Critic::new(&d);

@@ -25,6 +25,10 @@ pub const FAULT_TICK: u64 = 30;
 /// State frames every tick carries: position and torque of 7 joints, the gripper, force and
 /// torque of the wrist, position and orientation of the peg.
 pub const STATE_FRAMES_PER_TICK: usize = 2 * protocol::can::JointIndex::COUNT + 1 + 2 + 2;
+/// The state window (ms after the tick's deadline) when the robot sits behind the bridge. Under
+/// software emulation the guest's wake-up alone is up to ~9 ms late, so the default 10 ms left
+/// ticks without their answers now and then, and three in a row are a stale-node stop.
+pub const BRIDGED_STATE_WINDOW_MS: u64 = 25;
 /// Bit rate the bus load is quoted against (the Sawyer's CAN runs at 1 Mbit/s).
 pub const BIT_RATE: f64 = 1e6;
 
@@ -393,7 +397,11 @@ fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
                 "--candump".into(),
                 s(&robot_log),
             ];
-            (Process::spawn(bins, "hil-bridge", &args, &dir.join("bridge.err"))?, vec!["--iface".into(), iface.clone()])
+            // The robot's answers cross the guest's network and the host and back: give them
+            // 25 ms instead of 10 before the tick counts them missing.
+            let bus =
+                vec!["--iface".into(), iface.clone(), "--state-window-ms".into(), BRIDGED_STATE_WINDOW_MS.to_string()];
+            (Process::spawn(bins, "hil-bridge", &args, &dir.join("bridge.err"))?, bus)
         }
         Topology::Udp => {
             let args = vec!["--udp-bind".into(), "127.0.0.1:0".into(), "--candump".into(), s(&robot_log)];

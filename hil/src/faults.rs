@@ -32,8 +32,8 @@ pub struct FaultPlan {
     pub flood_per_tick: u32,
 }
 
-/// What the injector did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// What the injector did (also what each line of the controller's tick log carries).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct FaultStats {
     /// Frames dropped (including a silent node's).
     pub dropped: u64,

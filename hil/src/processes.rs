@@ -179,46 +179,13 @@ pub struct TickRecord {
     /// Whether the faults were active.
     pub fault_active: bool,
     /// The injector's counters so far.
-    pub faults: FaultCounts,
+    pub faults: FaultStats,
     /// Distinct state frames of this tick handed to the controller by the time it decided.
     pub state_frames_delivered: usize,
     /// Frames the controller could not decode, so far.
     pub decode_errors: u64,
     /// Actions that came late or for another tick, so far.
     pub stale_actions: u64,
-}
-
-/// [`FaultStats`] as logged.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct FaultCounts {
-    /// Frames dropped.
-    pub dropped: u64,
-    /// Frames delayed.
-    pub delayed: u64,
-    /// Frames corrupted.
-    pub corrupted: u64,
-    /// Frames reordered.
-    pub reordered: u64,
-    /// Frames duplicated.
-    pub duplicated: u64,
-    /// Flood frames injected.
-    pub flooded: u64,
-    /// State frames lost (dropped or delayed).
-    pub state_frames_lost: u64,
-}
-
-impl From<FaultStats> for FaultCounts {
-    fn from(s: FaultStats) -> Self {
-        Self {
-            dropped: s.dropped,
-            delayed: s.delayed,
-            corrupted: s.corrupted,
-            reordered: s.reordered,
-            duplicated: s.duplicated,
-            flooded: s.flooded,
-            state_frames_lost: s.state_frames_lost,
-        }
-    }
 }
 
 /// What `hil-controller` prints when it exits.
@@ -249,7 +216,7 @@ fn tick_record(report: &TickReport, injector: &FaultInjector, end: Option<String
         end: end.or_else(|| out.end.map(|e| reason_name(e.reason))),
         max_joint_speed: out.joint_velocity.iter().fold(0.0, |m: f64, v| m.max(v.abs())),
         fault_active: injector.active(),
-        faults: injector.stats().into(),
+        faults: injector.stats(),
         state_frames_delivered: injector.state_frames_delivered(),
         decode_errors: report.stats.bus_decode_errors,
         stale_actions: report.stats.stale_actions,

@@ -92,6 +92,22 @@ impl Learner {
             faults: LearnerFaults { late_from: None, late_every: 1, late_by: Duration::ZERO, die_at: None },
         }
     }
+
+    /// One episode whose every `every`-th action from [`LATE_FROM`] on comes 60 ms late.
+    const fn late(every: u32) -> Self {
+        let mut learner = Self::scripted(1, 1000);
+        learner.faults.late_from = Some(LATE_FROM);
+        learner.faults.late_every = every;
+        learner.faults.late_by = Duration::from_millis(60);
+        learner
+    }
+
+    /// One episode whose learner dies at [`LATE_FROM`].
+    const fn dying() -> Self {
+        let mut learner = Self::scripted(1, 1000);
+        learner.faults.die_at = Some(LATE_FROM);
+        learner
+    }
 }
 
 /// What a case ran and recorded.
@@ -175,49 +191,12 @@ fn cases() -> Vec<Case> {
             learners: vec![Learner::scripted(1, 1000)],
             check: check_flood,
         },
-        Case {
-            name: "late-actions",
-            faults: NO_FAULTS,
-            learners: vec![Learner {
-                faults: LearnerFaults {
-                    late_from: Some(LATE_FROM),
-                    late_every: 1,
-                    late_by: Duration::from_millis(60),
-                    die_at: None,
-                },
-                ..Learner::scripted(1, 1000)
-            }],
-            check: check_watchdog,
-        },
-        Case {
-            name: "some-late-actions",
-            faults: NO_FAULTS,
-            learners: vec![Learner {
-                faults: LearnerFaults {
-                    late_from: Some(LATE_FROM),
-                    late_every: 3,
-                    late_by: Duration::from_millis(60),
-                    die_at: None,
-                },
-                ..Learner::scripted(1, 1000)
-            }],
-            check: check_some_late,
-        },
+        Case { name: "late-actions", faults: NO_FAULTS, learners: vec![Learner::late(1)], check: check_watchdog },
+        Case { name: "some-late-actions", faults: NO_FAULTS, learners: vec![Learner::late(3)], check: check_some_late },
         Case {
             name: "learner-dies",
             faults: NO_FAULTS,
-            learners: vec![
-                Learner {
-                    faults: LearnerFaults {
-                        late_from: None,
-                        late_every: 1,
-                        late_by: Duration::ZERO,
-                        die_at: Some(LATE_FROM),
-                    },
-                    ..Learner::scripted(1, 1000)
-                },
-                Learner::scripted(1, 1001),
-            ],
+            learners: vec![Learner::dying(), Learner::scripted(1, 1001)],
             check: check_learner_dies,
         },
         // Last: under software emulation the first runs of the binaries are slowed by qemu

@@ -11,8 +11,10 @@ use burn::optim::{AdamConfig, GradientsParams, Optimizer};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Distribution, Tensor, activation};
 
-#[cfg(not(feature = "tch"))]
+#[cfg(not(any(feature = "tch", feature = "flex")))]
 type Inner = burn::backend::NdArray<f32>;
+#[cfg(feature = "flex")]
+type Inner = burn::backend::Flex;
 #[cfg(feature = "tch")]
 type Inner = burn::backend::LibTorch<f32>;
 type Train = Autodiff<Inner>;
@@ -37,8 +39,16 @@ impl<B: Backend> Torso<B> {
         }
     }
     fn forward<const D: usize>(&self, x: Tensor<B, D>) -> Tensor<B, D> {
-        activation::elu(self.l2.forward(activation::tanh(self.ln.forward(self.l1.forward(x)))), 1.0)
+        elu(self.l2.forward(tanh(self.ln.forward(self.l1.forward(x)))))
     }
+}
+/// ELU through `exp` instead of `expm1`: libm's scalar `expm1f` was 27 % of the step.
+fn elu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    x.clone().clamp_min(0.0) + x.clamp_max(0.0).exp().sub_scalar(1.0)
+}
+/// tanh as `2 σ(2x) − 1`: libm's scalar `tanhf` was 11 % of the step.
+fn tanh<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    activation::sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
 }
 #[derive(Module, Debug)]
 struct Policy<B: Backend> {
@@ -78,7 +88,9 @@ fn log_prob<B: Backend>(x: Tensor<B, 3>, mean: Tensor<B, 3>, std: Tensor<B, 3>) 
 }
 
 fn main() {
-    let backend = if cfg!(feature = "tch") {
+    let backend = if cfg!(feature = "flex") {
+        "flex (gemm)"
+    } else if cfg!(feature = "tch") {
         "tch (libtorch)"
     } else if cfg!(feature = "openblas") {
         "ndarray + OpenBLAS"

@@ -1,5 +1,6 @@
-//! The learner's algorithmic pieces that do not depend on a network library (issue 6, first
-//! part): the parts of MPO, RHPO and SAC-X that work on numbers the networks have produced.
+//! The learner: MPO, RHPO and SAC-X.
+//!
+//! Plain numbers, no network library:
 //!
 //! - [`dual`]: softplus-parameterised dual variables (MPO's temperature, the KL multipliers);
 //! - [`estep`]: MPO's E-step, the sample weights and the temperature dual;
@@ -7,11 +8,19 @@
 //! - [`retrace`]: the off-policy critic targets;
 //! - [`scheduler`]: SAC-X's intention schedulers, SAC-Q and SAC-U.
 //!
-//! Still to come: the networks and the M-step (on the network library `benches/nn-update-step`
-//! is there to choose), the agent interface and checkpoints.
+//! On burn, the networks and what trains them:
+//!
+//! - [`nets`]: the policy and critic networks;
+//! - [`mstep`]: the M-step's decoupled loss and KLs;
+//! - [`replay`]: episodes of transitions, sampled as segments;
+//! - [`agent`]: the agent actors and the training loop call, and its checkpoints.
 
+pub mod agent;
 pub mod dual;
 pub mod estep;
 pub mod mixture;
+pub mod mstep;
+pub mod nets;
+pub mod replay;
 pub mod retrace;
 pub mod scheduler;

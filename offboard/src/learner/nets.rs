@@ -1,0 +1,331 @@
+//! The learner's networks, in burn on the flex CPU backend (the choice is measured in
+//! `offboard/benches/update_step.rs` against PyTorch):
+//!
+//! - [`Mlp`]: the paper's feed-forward stack: the first layer followed by layer normalisation and
+//!   tanh, every later layer by ELU;
+//! - [`MixturePolicy`]: RHPO's policy: a shared torso, K shared Gaussian components and one
+//!   categorical head per task; MPO's single Gaussian is the case K = 1, one task;
+//! - [`MultiHeadCritic`]: SAC-X's critic: a shared torso over observation and action, one head per
+//!   task.
+
+use std::collections::HashMap;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::backend::Backend;
+use burn::tensor::{Tensor, activation};
+use serde::{Deserialize, Serialize};
+
+/// The backend the networks run on without gradients (acting, targets, the E-step).
+pub type Cpu = burn::backend::Flex;
+/// The backend they are trained on.
+pub type Train = burn::backend::Autodiff<Cpu>;
+
+/// ELU written with `exp`: libm's scalar `expm1f` took over a quarter of an update step.
+pub fn elu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    x.clone().clamp_min(0.0) + x.clamp_max(0.0).exp().sub_scalar(1.0)
+}
+
+/// tanh written as `2 σ(2x) − 1`, for the same reason (scalar `tanhf`).
+pub fn tanh<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    activation::sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
+}
+
+/// A stack of fully connected layers. With `normalised`, the first layer is followed by layer
+/// normalisation and tanh (the paper's torsos); every other layer by ELU.
+#[derive(Module, Debug)]
+pub struct Mlp<B: Backend> {
+    layers: Vec<Linear<B>>,
+    norm: Option<LayerNorm<B>>,
+}
+
+impl<B: Backend> Mlp<B> {
+    /// Layers of the given widths on `inputs` features.
+    pub fn new(inputs: usize, widths: &[usize], normalised: bool, device: &B::Device) -> Self {
+        let mut layers = Vec::with_capacity(widths.len());
+        let mut fan_in = inputs;
+        for &width in widths {
+            layers.push(LinearConfig::new(fan_in, width).init(device));
+            fan_in = width;
+        }
+        let norm = match (normalised, widths.first()) {
+            (true, Some(&width)) => Some(LayerNormConfig::new(width).init(device)),
+            _ => None,
+        };
+        Self { layers, norm }
+    }
+
+    /// Width of the output (the input's width when there are no layers).
+    pub fn outputs(&self, inputs: usize) -> usize {
+        self.layers.last().map_or(inputs, |l| l.weight.dims()[1])
+    }
+
+    /// The stack applied to the last dimension of `x`.
+    pub fn forward<const D: usize>(&self, mut x: Tensor<B, D>) -> Tensor<B, D> {
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            x = match (&self.norm, i) {
+                (Some(norm), 0) => tanh(norm.forward(x)),
+                _ => elu(x),
+            };
+        }
+        x
+    }
+}
+
+/// Shape of the policy network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PolicyNetConfig {
+    /// Shared torso widths.
+    pub torso: Vec<usize>,
+    /// Hidden widths of each Gaussian component's head.
+    pub component_hidden: Vec<usize>,
+    /// Number of Gaussian components, shared across tasks.
+    pub components: usize,
+    /// Hidden widths of each task's categorical head.
+    pub categorical_hidden: Vec<usize>,
+    /// Standard deviation of a fresh network's components.
+    pub initial_std: f64,
+    /// Smallest standard deviation.
+    pub min_std: f64,
+}
+
+impl Default for PolicyNetConfig {
+    /// The paper's RHPO policy: torso 400-200, 3 components and the task heads of 100 units.
+    fn default() -> Self {
+        Self {
+            torso: vec![400, 200],
+            component_hidden: vec![100],
+            components: 3,
+            categorical_hidden: vec![100],
+            initial_std: 0.5,
+            min_std: 1e-4,
+        }
+    }
+}
+
+impl PolicyNetConfig {
+    /// The paper's MPO policy: 256-256, one Gaussian.
+    pub fn mpo() -> Self {
+        Self {
+            torso: vec![256, 256],
+            component_hidden: vec![],
+            components: 1,
+            categorical_hidden: vec![],
+            ..Self::default()
+        }
+    }
+}
+
+/// One Gaussian component: a small stack, then the mean (through tanh, inside the action box)
+/// and the standard deviation (through softplus).
+#[derive(Module, Debug)]
+pub struct Component<B: Backend> {
+    hidden: Mlp<B>,
+    mean: Linear<B>,
+    std: Linear<B>,
+}
+
+/// What the policy network says at a batch of states.
+#[derive(Debug, Clone)]
+pub struct PolicyOutput<B: Backend> {
+    /// `[rows, tasks, K]` categorical logits.
+    pub logits: Tensor<B, 3>,
+    /// `[rows, K, A]` component means.
+    pub means: Tensor<B, 3>,
+    /// `[rows, K, A]` component standard deviations.
+    pub stds: Tensor<B, 3>,
+}
+
+/// RHPO's policy network (MPO's with one component and one task).
+#[derive(Module, Debug)]
+pub struct MixturePolicy<B: Backend> {
+    torso: Mlp<B>,
+    components: Vec<Component<B>>,
+    categoricals: Vec<(Mlp<B>, Linear<B>)>,
+    tasks: usize,
+    std_scale: f64,
+    min_std: f64,
+}
+
+/// `softplus(0)`, so that a fresh component's standard deviation is the configured one.
+const SOFTPLUS_ZERO: f64 = std::f64::consts::LN_2;
+
+impl<B: Backend> MixturePolicy<B> {
+    /// A fresh policy for `observation`-wide inputs, `action` dimensions and `tasks` tasks.
+    pub fn new(config: &PolicyNetConfig, observation: usize, action: usize, tasks: usize, device: &B::Device) -> Self {
+        let torso = Mlp::new(observation, &config.torso, true, device);
+        let features = torso.outputs(observation);
+        let components = (0..config.components.max(1))
+            .map(|_| {
+                let hidden = Mlp::new(features, &config.component_hidden, false, device);
+                let width = hidden.outputs(features);
+                Component {
+                    hidden,
+                    mean: LinearConfig::new(width, action).init(device),
+                    std: LinearConfig::new(width, action).init(device),
+                }
+            })
+            .collect();
+        // With one component the categorical is trivial and has no head.
+        let categoricals = if config.components > 1 {
+            (0..tasks)
+                .map(|_| {
+                    let hidden = Mlp::new(features, &config.categorical_hidden, false, device);
+                    let width = hidden.outputs(features);
+                    (hidden, LinearConfig::new(width, config.components).init(device))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self {
+            torso,
+            components,
+            categoricals,
+            tasks,
+            std_scale: config.initial_std / SOFTPLUS_ZERO,
+            min_std: config.min_std,
+        }
+    }
+
+    /// Number of components.
+    pub fn components(&self) -> usize {
+        self.components.len()
+    }
+
+    /// Number of tasks.
+    pub fn tasks(&self) -> usize {
+        self.tasks
+    }
+
+    /// The distribution's parameters at `[rows, observation]` states.
+    pub fn forward(&self, states: Tensor<B, 2>) -> PolicyOutput<B> {
+        let rows = states.dims()[0];
+        let features = self.torso.forward(states);
+        let (mut means, mut stds) = (Vec::new(), Vec::new());
+        for component in &self.components {
+            let h = component.hidden.forward(features.clone());
+            means.push(tanh(component.mean.forward(h.clone())).unsqueeze_dim(1));
+            let std = activation::softplus(component.std.forward(h), 1.0).mul_scalar(self.std_scale);
+            stds.push(std.add_scalar(self.min_std).unsqueeze_dim(1));
+        }
+        let logits = if self.categoricals.is_empty() {
+            Tensor::zeros([rows, self.tasks, 1], &features.device())
+        } else {
+            let heads = self
+                .categoricals
+                .iter()
+                .map(|(hidden, out)| out.forward(hidden.forward(features.clone())).unsqueeze_dim(1));
+            Tensor::cat(heads.collect(), 1)
+        };
+        PolicyOutput { logits, means: Tensor::cat(means, 1), stds: Tensor::cat(stds, 1) }
+    }
+}
+
+/// Shape of the critic network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CriticNetConfig {
+    /// Shared torso widths (the first with layer norm and tanh).
+    pub torso: Vec<usize>,
+    /// Hidden widths of each task's head, before its output unit.
+    pub head_hidden: Vec<usize>,
+}
+
+impl Default for CriticNetConfig {
+    /// The paper's SAC-X critic: torso 400-400, heads of 300.
+    fn default() -> Self {
+        Self { torso: vec![400, 400], head_hidden: vec![300] }
+    }
+}
+
+impl CriticNetConfig {
+    /// The paper's MPO critic: 256-256 and one output.
+    pub fn mpo() -> Self {
+        Self { torso: vec![256, 256], head_hidden: vec![] }
+    }
+}
+
+/// SAC-X's critic: `Q_t(s, a)` for every task `t` from one shared torso.
+#[derive(Module, Debug)]
+pub struct MultiHeadCritic<B: Backend> {
+    torso: Mlp<B>,
+    heads: Vec<(Mlp<B>, Linear<B>)>,
+}
+
+impl<B: Backend> MultiHeadCritic<B> {
+    /// A fresh critic.
+    pub fn new(config: &CriticNetConfig, observation: usize, action: usize, tasks: usize, device: &B::Device) -> Self {
+        let torso = Mlp::new(observation + action, &config.torso, true, device);
+        let features = torso.outputs(observation + action);
+        let heads = (0..tasks)
+            .map(|_| {
+                let hidden = Mlp::new(features, &config.head_hidden, false, device);
+                let width = hidden.outputs(features);
+                (hidden, LinearConfig::new(width, 1).init(device))
+            })
+            .collect();
+        Self { torso, heads }
+    }
+
+    /// The shared features of `[rows, observation]` states and `[rows, action]` actions
+    /// (actions are clipped to the box, as the cell clips them).
+    pub fn features(&self, states: Tensor<B, 2>, actions: Tensor<B, 2>) -> Tensor<B, 2> {
+        self.torso.forward(Tensor::cat(vec![states, actions.clamp(-1.0, 1.0)], 1))
+    }
+
+    /// Task `task`'s values from shared features: `[rows]`.
+    pub fn head(&self, task: usize, features: Tensor<B, 2>) -> Tensor<B, 1> {
+        let (hidden, out) = &self.heads[task];
+        out.forward(hidden.forward(features)).squeeze_dim(1)
+    }
+
+    /// Every task's values: `[rows, tasks]`.
+    pub fn forward(&self, states: Tensor<B, 2>, actions: Tensor<B, 2>) -> Tensor<B, 2> {
+        let features = self.features(states, actions);
+        let heads = self.heads.iter().map(|(hidden, out)| out.forward(hidden.forward(features.clone())));
+        Tensor::cat(heads.collect(), 1)
+    }
+}
+
+/// Collects a module's float parameters, flattened, by id.
+struct Parameters<B: Backend>(HashMap<ParamId, Tensor<B, 1>>);
+
+impl<B: Backend> ModuleVisitor<B> for Parameters<B> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+        let value = param.val();
+        let n = value.shape().num_elements();
+        self.0.insert(param.id, value.reshape([n]));
+    }
+}
+
+/// Moves each parameter of a module a fraction `beta` of the way from its value in `from`.
+struct Interpolate<B: Backend> {
+    from: HashMap<ParamId, Tensor<B, 1>>,
+    beta: f64,
+}
+
+impl<B: Backend> ModuleMapper<B> for Interpolate<B> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<B, D>>) -> Param<Tensor<B, D>> {
+        let (id, to, mapper) = param.consume();
+        let value = match self.from.get(&id) {
+            Some(from) => {
+                let from = from.clone().reshape(to.dims());
+                // A new leaf: the blend is a parameter, not a function of the old ones.
+                (from.clone() + (to - from).mul_scalar(self.beta)).detach().require_grad()
+            }
+            None => to,
+        };
+        Param::from_mapped_value(id, value, mapper)
+    }
+}
+
+/// `from + beta (to − from)`, parameter by parameter, for two versions of one module (the same
+/// parameter ids, as before and after an optimiser step).
+pub fn interpolate<B: Backend, M: Module<B>>(from: &M, to: M, beta: f64) -> M {
+    let mut parameters = Parameters(HashMap::new());
+    from.visit(&mut parameters);
+    to.map(&mut Interpolate { from: parameters.0, beta })
+}

@@ -1,0 +1,244 @@
+//! The learner's replay: whole episodes of transitions, kept in arrival order up to a capacity,
+//! sampled as segments of consecutive steps for the Retrace targets.
+//!
+//! Transitions of an episode are held back until the episode's last one arrives, so that actors
+//! can interleave their episodes and every stored segment is one episode's consecutive steps.
+//! The next observation is stored only for an episode's last transition; for every other step it
+//! is the following transition's observation.
+
+use std::collections::{HashMap, VecDeque};
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// One step as an actor saw it, scored with every task's reward.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Transition {
+    /// Which episode (unique across actors).
+    pub episode: u64,
+    /// The observation stack the action was chosen for.
+    pub observation: Vec<f32>,
+    /// The action as sampled (the cell clips it to the action box).
+    pub action: Vec<f32>,
+    /// `log μ(action | observation)` under the policy that acted.
+    pub log_behaviour: f32,
+    /// Each task's reward for this step.
+    pub rewards: Vec<f32>,
+    /// The episode ended in a terminal state: no value beyond it.
+    pub terminal: bool,
+    /// The last step of its episode (terminal or cut off by the time limit).
+    pub last: bool,
+    /// The observation after the action.
+    pub next_observation: Vec<f32>,
+}
+
+/// A batch of `segments` segments of `length` steps, in flat row-major arrays.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentBatch {
+    /// Number of segments.
+    pub segments: usize,
+    /// Steps per segment.
+    pub length: usize,
+    /// `[segments][length + 1][observation]`: the states of each step and the state after the last.
+    pub states: Vec<f32>,
+    /// `[segments][length][action]`.
+    pub actions: Vec<f32>,
+    /// `[segments][length]`.
+    pub log_behaviour: Vec<f32>,
+    /// `[segments][length][tasks]`.
+    pub rewards: Vec<f32>,
+    /// `[segments][length]`: 1 where the step ended the episode in a terminal state.
+    pub terminal: Vec<bool>,
+}
+
+/// Replay of whole episodes with a capacity in transitions.
+#[derive(Debug, Clone)]
+pub struct Replay {
+    capacity: usize,
+    /// Whole episodes; a step's next observation is kept only on its episode's last step.
+    steps: VecDeque<Transition>,
+    open: HashMap<u64, Vec<Transition>>,
+    /// Transitions ever accepted (stored or still open).
+    accepted: u64,
+}
+
+impl Replay {
+    /// An empty replay holding up to `capacity` transitions (the oldest are dropped first).
+    pub fn new(capacity: usize) -> Self {
+        Self { capacity: capacity.max(1), steps: VecDeque::new(), open: HashMap::new(), accepted: 0 }
+    }
+
+    /// Transitions stored and available for sampling.
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Nothing stored yet.
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
+    /// Transitions ever accepted, including those of episodes still open.
+    pub fn accepted(&self) -> u64 {
+        self.accepted
+    }
+
+    /// Adds a transition; its episode becomes sampleable when its last transition arrives.
+    pub fn push(&mut self, mut transition: Transition) {
+        self.accepted += 1;
+        let last = transition.last;
+        let episode = transition.episode;
+        if !last {
+            // Recovered from the following step; not kept twice.
+            transition.next_observation = Vec::new();
+        }
+        let open = self.open.entry(episode).or_default();
+        open.push(transition);
+        if last && let Some(steps) = self.open.remove(&episode) {
+            for transition in steps {
+                self.steps.push_back(transition);
+            }
+            while self.steps.len() > self.capacity {
+                self.steps.pop_front();
+            }
+        }
+    }
+
+    /// Every stored transition in order, with its next observation filled in.
+    pub fn transitions(&self) -> impl Iterator<Item = Transition> + '_ {
+        (0..self.steps.len()).map(|i| {
+            let mut t = self.steps[i].clone();
+            if !t.last {
+                t.next_observation = self.steps[i + 1].observation.clone();
+            }
+            t
+        })
+    }
+
+    /// Whether a segment of `length` steps can start at `start`: all in one episode.
+    fn segment_fits(&self, start: usize, length: usize) -> bool {
+        let end = start + length - 1;
+        if end >= self.steps.len() {
+            return false;
+        }
+        let episode = self.steps[start].episode;
+        // Within one episode only the last step is marked `last`.
+        self.steps[end].episode == episode && !self.steps.range(start..end).any(|s| s.last)
+    }
+
+    /// `segments` segments of `length` consecutive steps, uniformly over the valid starts, or
+    /// `None` while no segment of that length fits.
+    pub fn sample(&self, segments: usize, length: usize, rng: &mut impl Rng) -> Option<SegmentBatch> {
+        let length = length.max(1);
+        if self.steps.len() < length {
+            return None;
+        }
+        let mut starts = Vec::with_capacity(segments);
+        // Rejection sampling: almost every start fits when episodes are longer than segments.
+        let mut tries = 0;
+        while starts.len() < segments {
+            let start = rng.random_range(0..=self.steps.len() - length);
+            if self.segment_fits(start, length) {
+                starts.push(start);
+            }
+            tries += 1;
+            if tries > 100 * segments && starts.is_empty() {
+                return None;
+            }
+        }
+        let mut batch = SegmentBatch {
+            segments,
+            length,
+            states: Vec::new(),
+            actions: Vec::new(),
+            log_behaviour: Vec::new(),
+            rewards: Vec::new(),
+            terminal: Vec::new(),
+        };
+        for start in starts {
+            for i in start..start + length {
+                let t = &self.steps[i];
+                batch.states.extend_from_slice(&t.observation);
+                batch.actions.extend_from_slice(&t.action);
+                batch.log_behaviour.push(t.log_behaviour);
+                batch.rewards.extend_from_slice(&t.rewards);
+                batch.terminal.push(t.terminal);
+            }
+            let end = &self.steps[start + length - 1];
+            let next = if end.last { &end.next_observation } else { &self.steps[start + length].observation };
+            batch.states.extend_from_slice(next);
+        }
+        Some(batch)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand::rngs::SmallRng;
+
+    fn step(episode: u64, t: usize, len: usize) -> Transition {
+        Transition {
+            episode,
+            observation: vec![episode as f32, t as f32],
+            action: vec![t as f32],
+            log_behaviour: -(t as f32),
+            rewards: vec![t as f32, 1.0],
+            terminal: t + 1 == len && episode.is_multiple_of(2),
+            last: t + 1 == len,
+            next_observation: vec![episode as f32, (t + 1) as f32],
+        }
+    }
+
+    #[test]
+    fn segments_stay_inside_one_episode_and_chain_their_states() {
+        let mut replay = Replay::new(1000);
+        // Two actors' episodes interleaved, of lengths 5 and 7.
+        for t in 0..7 {
+            if t < 5 {
+                replay.push(step(10, t, 5));
+            }
+            replay.push(step(11, t, 7));
+        }
+        assert_eq!(replay.len(), 12);
+        let mut rng = SmallRng::seed_from_u64(1);
+        for _ in 0..200 {
+            let batch = replay.sample(4, 3, &mut rng).unwrap();
+            for s in 0..4 {
+                let states = &batch.states[s * 4 * 2..(s + 1) * 4 * 2];
+                let episode = states[0];
+                let first = states[1];
+                for k in 0..4 {
+                    assert_eq!(states[2 * k], episode, "a segment crossed episodes");
+                    assert_eq!(states[2 * k + 1], first + k as f32, "states are not consecutive");
+                }
+                assert_eq!(batch.actions[s * 3], first);
+            }
+        }
+        let round_trip: Vec<Transition> = replay.transitions().collect();
+        let mut expected: Vec<Transition> = (0..5).map(|t| step(10, t, 5)).collect();
+        expected.extend((0..7).map(|t| step(11, t, 7)));
+        assert_eq!(round_trip, expected);
+    }
+
+    #[test]
+    fn open_episodes_are_not_sampled_and_capacity_drops_the_oldest() {
+        let mut replay = Replay::new(8);
+        let mut rng = SmallRng::seed_from_u64(2);
+        for t in 0..4 {
+            replay.push(step(1, t, 5));
+        }
+        assert!(replay.sample(1, 1, &mut rng).is_none(), "an open episode was sampled");
+        replay.push(step(1, 4, 5));
+        for t in 0..5 {
+            replay.push(step(2, t, 5));
+        }
+        assert_eq!(replay.len(), 8);
+        assert_eq!(replay.accepted(), 10);
+        let first = replay.transitions().next().unwrap();
+        assert_eq!((first.episode, first.observation[1]), (1, 2.0));
+        // A segment longer than any episode never fits.
+        assert!(replay.sample(1, 6, &mut rng).is_none());
+    }
+}

@@ -3,6 +3,7 @@
 
 mod error;
 pub mod expert;
+pub mod features;
 pub mod frames;
 pub mod learner;
 pub mod policy;

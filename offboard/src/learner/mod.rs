@@ -13,6 +13,7 @@
 //! - [`nets`]: the policy and critic networks;
 //! - [`mstep`]: the M-step's decoupled loss and KLs;
 //! - [`replay`]: episodes of transitions, sampled as segments;
+//! - [`replay_log`]: replay persisted crash-safely, an append-only checksummed log;
 //! - [`agent`]: the agent actors and the training loop call, and its checkpoints.
 
 pub mod agent;
@@ -22,5 +23,6 @@ pub mod mixture;
 pub mod mstep;
 pub mod nets;
 pub mod replay;
+pub mod replay_log;
 pub mod retrace;
 pub mod scheduler;

@@ -1,6 +1,7 @@
 //! Everything above the controller: rewards, the scripted expert, the wiring of cell,
 //! controller and policy, and (in `bin/peg.rs`) the command line.
 
+pub mod actor;
 mod error;
 pub mod expert;
 pub mod features;

@@ -7,6 +7,7 @@
 //! [`transitions`], which pairs each step with the rewards and the observation stack of the
 //! next one once the episode is over.
 
+use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 
 use protocol::link::{Action, EndReason, EpisodeStart, ObservationMsg};
@@ -35,14 +36,16 @@ pub struct ActedStep {
     pub task: usize,
 }
 
-/// What the actor and its owner share: the parameters to act with, the intentions of the next
-/// episode, and the steps of the current one.
+/// What the actor and its owner share: the parameters to act with, the intentions of the coming
+/// episodes, and the steps of the current one.
 #[derive(Debug)]
 pub struct ActorShared {
     /// The newest parameters; taken at the start of every episode.
     pub snapshot: PolicySnapshot,
-    /// The intention of each segment of the next episode (the scheduler's choice).
-    pub intentions: Vec<usize>,
+    /// Intentions of the coming episodes, one per segment (the scheduler's choice), taken one
+    /// per episode; the owner plans ahead so that the next episode never waits for it. When
+    /// none is left, the last one is used again.
+    pub plans: VecDeque<Vec<usize>>,
     /// Steps of the episode running (or just ended).
     pub steps: Vec<ActedStep>,
 }
@@ -92,7 +95,9 @@ impl Policy for LearnedPolicy {
     fn begin_episode(&mut self, _start: &EpisodeStart) {
         let Ok(mut shared) = self.shared.lock() else { return };
         self.snapshot = Some(shared.snapshot.clone());
-        self.intentions = shared.intentions.clone();
+        if let Some(plan) = shared.plans.pop_front() {
+            self.intentions = plan;
+        }
         shared.steps.clear();
         self.stack.reset();
     }

@@ -13,5 +13,6 @@ pub mod recording;
 pub mod report;
 pub mod rewards;
 pub mod rig;
+pub mod train;
 
 pub use error::Error;

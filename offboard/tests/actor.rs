@@ -34,8 +34,11 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
     let mut agent = Agent::new(small(), Dims { observation: STACKED, action: ACTION_DIM }, 5).unwrap();
     let mut config = RigConfig::default();
     config.controller.episode_ticks = TICKS;
-    let shared =
-        Arc::new(Mutex::new(ActorShared { snapshot: agent.snapshot(), intentions: vec![0, 3, 6], steps: Vec::new() }));
+    let shared = Arc::new(Mutex::new(ActorShared {
+        snapshot: agent.snapshot(),
+        plans: [vec![0, 3, 6]].into(),
+        steps: Vec::new(),
+    }));
     let policy_shared = shared.clone();
     let limits = config.controller.action.clone();
     let factory: offboard::rig::PolicyFactory = Box::new(move || {

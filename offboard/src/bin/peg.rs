@@ -26,6 +26,8 @@ struct Cli {
 enum Command {
     /// Run episodes of a policy against the simulated cell.
     Run(RunArgs),
+    /// Train an agent on the simulated cell (SAC-X + RHPO, or the MPO baseline).
+    Train(TrainArgs),
     /// Replay a recorded episode and check it is bit-identical.
     Replay {
         /// A file written by `peg run --record`.
@@ -93,10 +95,62 @@ struct RunArgs {
     full_episodes: bool,
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Algo {
+    /// SAC-X with an RHPO policy on the seven tasks.
+    SacxRhpo,
+    /// Single-task MPO on the shaped reward.
+    Mpo,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Which agent.
+    #[arg(long, value_enum, default_value = "sacx-rhpo")]
+    algo: Algo,
+    /// Actor threads, each with its own cell and controller.
+    #[arg(long, default_value_t = 1)]
+    actors: usize,
+    /// Episodes in the whole run (a resumed run counts those done before).
+    #[arg(long, default_value_t = 100)]
+    episodes: u32,
+    /// Run directory: agent.ckpt, state.json, replay.log, metrics.csv.
+    #[arg(long, default_value = "runs/train")]
+    out: PathBuf,
+    /// Continue the run in --out from its last checkpoint, with all of its replay.
+    #[arg(long)]
+    resume: bool,
+    /// Seed of the run; episode i resets the cell with seed + i.
+    #[arg(long, default_value_t = 1)]
+    seed: u32,
+    /// Most learner updates per environment step.
+    #[arg(long, default_value_t = 0.05)]
+    updates_per_step: f64,
+    /// Episodes between checkpoints.
+    #[arg(long, default_value_t = 10)]
+    checkpoint_every: u32,
+    /// Scripted-expert episodes put into replay before learning.
+    #[arg(long, default_value_t = 0)]
+    seed_expert_episodes: u32,
+    /// Start from the replay of an earlier run directory ("reloaded data").
+    #[arg(long)]
+    reload_replay: Option<PathBuf>,
+    /// Transitions in replay before updates start (default: the learner's, 2000).
+    #[arg(long)]
+    min_replay: Option<usize>,
+    /// Replay segments per batch (default: the learner's, 128 of 4 steps).
+    #[arg(long)]
+    batch_segments: Option<usize>,
+    /// Ticks per episode.
+    #[arg(long, default_value_t = 600)]
+    episode_ticks: u32,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run(args),
+        Command::Train(args) => train(args),
         Command::Replay { file } => offboard::recording::replay(&file).map(|report| {
             println!("{report}");
         }),
@@ -189,5 +243,48 @@ fn run(args: RunArgs) -> Result<(), Error> {
         );
     }
     println!("wrote {}", args.out.join("summary.json").display());
+    Ok(())
+}
+
+fn train(args: TrainArgs) -> Result<(), Error> {
+    use offboard::train::{Algorithm, TrainConfig};
+    let algorithm = match args.algo {
+        Algo::SacxRhpo => Algorithm::SacxRhpo,
+        Algo::Mpo => Algorithm::Mpo,
+    };
+    let mut config = TrainConfig::new(algorithm, args.episodes, args.out);
+    config.actors = args.actors;
+    config.resume = args.resume;
+    config.seed = args.seed;
+    config.updates_per_step = args.updates_per_step;
+    config.checkpoint_every = args.checkpoint_every;
+    config.seed_expert_episodes = args.seed_expert_episodes;
+    config.reload_replay = args.reload_replay;
+    config.rig.controller.episode_ticks = args.episode_ticks;
+    if let Some(n) = args.min_replay {
+        config.learner.min_replay = n;
+    }
+    if let Some(n) = args.batch_segments {
+        config.learner.batch_segments = n;
+    }
+    let bar = ProgressBar::new(u64::from(args.episodes));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} episodes {elapsed_precise} (eta {eta}) {msg}")
+            .map_err(|e| Error::Usage(e.to_string()))?,
+    );
+    let mut successes = 0u32;
+    let summary = offboard::train::train(&config, |m| {
+        successes += u32::from(m.success);
+        bar.set_position(u64::from(m.episode));
+        bar.set_message(format!("{} updates, {} in replay, {successes} successes", m.updates, m.replay));
+    })?;
+    bar.finish();
+    println!(
+        "trained {} episodes: {} updates, {} transitions in replay; run in {}",
+        summary.episodes,
+        summary.updates,
+        summary.replay,
+        config.out.display()
+    );
     Ok(())
 }

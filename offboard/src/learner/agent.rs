@@ -462,6 +462,12 @@ impl Agent {
         Ok(())
     }
 
+    /// Ends the episodes whose last transition never arrived where they stop (see
+    /// [`Replay::close_open`]).
+    pub fn close_open_episodes(&mut self) {
+        self.replay.close_open();
+    }
+
     /// One learner update, or `None` while replay holds fewer than `min_replay` transitions.
     pub fn update(&mut self) -> Option<UpdateMetrics> {
         if self.replay.len() < self.config.min_replay.max(1) {

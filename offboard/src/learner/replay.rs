@@ -84,22 +84,41 @@ impl Replay {
     }
 
     /// Adds a transition; its episode becomes sampleable when its last transition arrives.
-    pub fn push(&mut self, mut transition: Transition) {
+    pub fn push(&mut self, transition: Transition) {
         self.accepted += 1;
-        let last = transition.last;
-        let episode = transition.episode;
-        if !last {
-            // Recovered from the following step; not kept twice.
-            transition.next_observation = Vec::new();
-        }
-        let open = self.open.entry(episode).or_default();
-        open.push(transition);
+        let (last, episode) = (transition.last, transition.episode);
+        self.open.entry(episode).or_default().push(transition);
         if last && let Some(steps) = self.open.remove(&episode) {
-            for transition in steps {
-                self.steps.push_back(transition);
+            self.store(steps);
+        }
+    }
+
+    /// Moves a whole episode into the sampleable store.
+    fn store(&mut self, steps: Vec<Transition>) {
+        for mut transition in steps {
+            if !transition.last {
+                // Recovered from the following step; not kept twice.
+                transition.next_observation = Vec::new();
             }
-            while self.steps.len() > self.capacity {
-                self.steps.pop_front();
+            self.steps.push_back(transition);
+        }
+        while self.steps.len() > self.capacity {
+            self.steps.pop_front();
+        }
+    }
+
+    /// Ends every episode still open where its transitions stop, as cut short by the time limit
+    /// (after a crash, its last transition never came): nothing received is left unsampled.
+    pub fn close_open(&mut self) {
+        let mut episodes: Vec<u64> = self.open.keys().copied().collect();
+        episodes.sort_unstable();
+        for episode in episodes {
+            if let Some(mut steps) = self.open.remove(&episode) {
+                if let Some(end) = steps.last_mut() {
+                    end.last = true;
+                    end.terminal = false;
+                }
+                self.store(steps);
             }
         }
     }
@@ -230,6 +249,11 @@ mod tests {
             replay.push(step(1, t, 5));
         }
         assert!(replay.sample(1, 1, &mut rng).is_none(), "an open episode was sampled");
+        // Closed where it stops, an open episode becomes sampleable and keeps its last state.
+        let mut closed = replay.clone();
+        closed.close_open();
+        let batch = closed.sample(1, 4, &mut rng).unwrap();
+        assert_eq!(batch.states[8..], [1.0, 4.0]);
         replay.push(step(1, 4, 5));
         for t in 0..5 {
             replay.push(step(2, t, 5));

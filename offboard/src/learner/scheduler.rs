@@ -36,7 +36,27 @@ impl Default for SchedulerConfig {
 pub struct Scheduler {
     config: SchedulerConfig,
     /// `prefix → per task (mean return, visits)`.
+    #[serde(with = "table_as_pairs")]
     table: HashMap<Vec<usize>, Vec<(f64, u64)>>,
+}
+
+/// The table as a list of pairs: formats such as JSON allow only strings as map keys.
+mod table_as_pairs {
+    use std::collections::HashMap;
+
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    type Table = HashMap<Vec<usize>, Vec<(f64, u64)>>;
+
+    pub fn serialize<S: Serializer>(table: &Table, serializer: S) -> Result<S::Ok, S::Error> {
+        let mut pairs: Vec<_> = table.iter().collect();
+        pairs.sort_by(|a, b| a.0.cmp(b.0));
+        pairs.serialize(serializer)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Table, D::Error> {
+        Ok(Vec::<(Vec<usize>, Vec<(f64, u64)>)>::deserialize(deserializer)?.into_iter().collect())
+    }
 }
 
 impl Scheduler {

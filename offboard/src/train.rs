@@ -1,0 +1,527 @@
+//! Training on the cell: actor threads, each with its own cell and controller in lockstep and the
+//! learned policy streaming actions through the learner link, and the learner on the calling
+//! thread, joined by crossbeam channels.
+//!
+//! The learner stores every transition in replay and in the crash-safe replay log, updates the
+//! agent up to `updates_per_step` times per environment step, publishes the policy to the actors,
+//! lets the scheduler (SAC-Q, or one fixed task for MPO) pick the next episode's intentions,
+//! appends one row per episode to `metrics.csv`, and checkpoints atomically every
+//! `checkpoint_every` episodes. `resume` continues a run from its last checkpoint with all of its
+//! replay.
+//!
+//! A run directory holds `agent.ckpt`, `state.json`, `replay.log` and `metrics.csv`.
+
+use std::fs::OpenOptions;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::thread;
+
+use crossbeam_channel::{Receiver, TryRecvError, unbounded};
+use protocol::link::{ACTION_DIM, OrientationRequest};
+use rand::SeedableRng;
+use rand::rngs::SmallRng;
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+use crate::actor::{ActedStep, ActorShared, LearnedPolicy, transitions};
+use crate::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
+use crate::features::{ObservationStack, STACKED, features, to_box};
+use crate::learner::agent::{ActMode, Agent, Dims, LearnerConfig};
+use crate::learner::replay::Transition;
+use crate::learner::replay_log::ReplayLog;
+use crate::learner::scheduler::{Scheduler, SchedulerConfig};
+use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy};
+use crate::report::write_atomic;
+use crate::rewards::{TASKS, Task};
+use crate::rig::{PolicyFactory, RigConfig, run_episodes};
+
+/// Which agent trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Algorithm {
+    /// SAC-X with an RHPO policy on the seven tasks.
+    SacxRhpo,
+    /// Single-task MPO on the shaped reward.
+    Mpo,
+}
+
+impl Algorithm {
+    /// The learner's default configuration for this algorithm.
+    pub fn learner(self) -> LearnerConfig {
+        match self {
+            Self::SacxRhpo => LearnerConfig::default(),
+            Self::Mpo => LearnerConfig::mpo(),
+        }
+    }
+
+    /// The main task's index among the learner's tasks.
+    fn main_task(self) -> usize {
+        match self {
+            Self::SacxRhpo => Task::Insert.index(),
+            Self::Mpo => 0,
+        }
+    }
+}
+
+/// How a training run is set up.
+#[derive(Debug, Clone)]
+pub struct TrainConfig {
+    /// Which agent.
+    pub algorithm: Algorithm,
+    /// The learner's configuration.
+    pub learner: LearnerConfig,
+    /// Actor threads, each with its own cell and controller.
+    pub actors: usize,
+    /// Episodes in the whole run (a resumed run counts those done before).
+    pub episodes: u32,
+    /// Run directory.
+    pub out: PathBuf,
+    /// Continue the run in `out` from its last checkpoint.
+    pub resume: bool,
+    /// Seed of the run; episode `i` resets the cell with `seed + i`.
+    pub seed: u32,
+    /// Most learner updates per environment step.
+    pub updates_per_step: f64,
+    /// Episodes between checkpoints.
+    pub checkpoint_every: u32,
+    /// Intentions per episode (SAC-X's segments).
+    pub segments: usize,
+    /// Scripted-expert episodes put into replay before learning starts.
+    pub seed_expert_episodes: u32,
+    /// A run directory whose replay a fresh agent starts from ("reloaded data").
+    pub reload_replay: Option<PathBuf>,
+    /// The cell, controller and link.
+    pub rig: RigConfig,
+}
+
+impl TrainConfig {
+    /// Defaults that run: one actor, checkpoints every 10 episodes, three intentions.
+    pub fn new(algorithm: Algorithm, episodes: u32, out: PathBuf) -> Self {
+        Self {
+            algorithm,
+            learner: algorithm.learner(),
+            actors: 1,
+            episodes,
+            out,
+            resume: false,
+            seed: 1,
+            updates_per_step: 0.05,
+            checkpoint_every: 10,
+            segments: 3,
+            seed_expert_episodes: 0,
+            reload_replay: None,
+            rig: RigConfig::default(),
+        }
+    }
+}
+
+/// Progress kept beside the checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunState {
+    algorithm: Algorithm,
+    /// Resumes so far: replay's episode ids carry it, so that a rerun episode never joins the
+    /// part of it logged before a crash.
+    #[serde(default)]
+    generation: u32,
+    episodes_done: u32,
+    env_steps: u64,
+    scheduler: Scheduler,
+}
+
+/// One row of `metrics.csv`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeMetrics {
+    /// Episode number within the run (1-based).
+    pub episode: u32,
+    /// The actor that ran it.
+    pub actor: usize,
+    /// The intentions that acted, in order.
+    pub intentions: Vec<usize>,
+    /// Each of the seven tasks' undiscounted return.
+    pub returns: [f64; TASKS],
+    /// Insert held for 20 ticks.
+    pub success: bool,
+    /// Learner updates so far.
+    pub updates: u64,
+    /// Transitions in replay.
+    pub replay: usize,
+}
+
+const METRICS_HEADER: &str = "episode,actor,intentions,success,reach,open,grasp,lift,push,align,insert,updates,replay";
+
+impl EpisodeMetrics {
+    fn csv(&self) -> String {
+        let intentions: Vec<String> = self.intentions.iter().map(|t| Task::ALL[*t].name().to_string()).collect();
+        let returns: Vec<String> = self.returns.iter().map(|r| format!("{r:.3}")).collect();
+        format!(
+            "{},{},{},{},{},{},{}",
+            self.episode,
+            self.actor,
+            intentions.join("+"),
+            u8::from(self.success),
+            returns.join(","),
+            self.updates,
+            self.replay
+        )
+    }
+}
+
+/// What an actor sends the learner after each episode.
+struct EpisodeReport {
+    actor: usize,
+    transitions: Vec<Transition>,
+    intentions: Vec<usize>,
+    segment_main_returns: Vec<f64>,
+    returns: [f64; TASKS],
+    success: bool,
+}
+
+/// What a finished run did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TrainSummary {
+    /// Episodes done in the run, including those before a resume.
+    pub episodes: u32,
+    /// Learner updates.
+    pub updates: u64,
+    /// Transitions in replay.
+    pub replay: usize,
+}
+
+/// Deterministic behaviour (the scripted expert): Retrace cuts its traces, since the learned
+/// policy's density ratio to it is zero.
+const EXPERT_LOG_BEHAVIOUR: f32 = 1e30;
+
+fn run_paths(out: &Path) -> (PathBuf, PathBuf, PathBuf, PathBuf) {
+    (out.join("agent.ckpt"), out.join("state.json"), out.join("replay.log"), out.join("metrics.csv"))
+}
+
+fn io_format(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Format { path: path.display().to_string(), message: e.to_string() }
+}
+
+/// The steps of a recorded episode as if a policy had acted them (for expert episodes).
+fn acted_from_recording(outcome: &EpisodeOutcome, config: &RigConfig) -> Vec<ActedStep> {
+    let limits = &config.controller.action;
+    let mut stack = ObservationStack::default();
+    outcome
+        .steps
+        .iter()
+        .filter_map(|s| {
+            let observation = stack.push(features(&s.observation.observation, limits));
+            let action = s.action?;
+            Some(ActedStep {
+                tick: s.observation.tag.tick,
+                observation,
+                action: to_box(&action, limits).to_vec(),
+                log_prob: EXPERT_LOG_BEHAVIOUR,
+                task: 0,
+            })
+        })
+        .collect()
+}
+
+/// Per-task returns, the intention sequence and the main task's return per segment.
+fn summarise(
+    transitions: &[Transition],
+    acted: &[ActedStep],
+    outcome: &EpisodeOutcome,
+    segments: usize,
+    ticks: u32,
+    main: usize,
+) -> ([f64; TASKS], Vec<usize>, Vec<f64>) {
+    let mut returns = [0.0; TASKS];
+    for s in outcome.steps.iter().skip(1) {
+        for (total, r) in returns.iter_mut().zip(s.rewards) {
+            *total += r;
+        }
+    }
+    let segment_of = |tick: u32| ((tick as usize * segments) / ticks.max(1) as usize).min(segments.max(1) - 1);
+    let mut intentions = vec![None; segments.max(1)];
+    for step in acted {
+        intentions[segment_of(step.tick)].get_or_insert(step.task);
+    }
+    let mut segment_returns = vec![0.0; segments.max(1)];
+    for (t, step) in transitions.iter().zip(acted) {
+        segment_returns[segment_of(step.tick)] += f64::from(t.rewards.get(main).copied().unwrap_or(0.0));
+    }
+    // Segments nobody acted in (an episode cut short) end the sequence.
+    let intentions: Vec<usize> = intentions.into_iter().map_while(|t| t).collect();
+    (returns, intentions, segment_returns)
+}
+
+/// The next episode's intentions.
+fn plan(algorithm: Algorithm, scheduler: &Scheduler, segments: usize, rng: &mut SmallRng) -> Vec<usize> {
+    match algorithm {
+        Algorithm::Mpo => vec![0],
+        Algorithm::SacxRhpo => {
+            let mut sequence = Vec::with_capacity(segments);
+            for _ in 0..segments {
+                sequence.push(scheduler.choose(&sequence, rng));
+            }
+            sequence
+        }
+    }
+}
+
+/// Trains as `config` says, calling `progress` after every episode.
+pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) -> Result<TrainSummary, Error> {
+    if config.actors == 0 || config.episodes == 0 || config.checkpoint_every == 0 || config.segments == 0 {
+        return Err(Error::Usage("actors, episodes, checkpoint-every and segments must be at least 1".into()));
+    }
+    if !(config.updates_per_step.is_finite() && config.updates_per_step >= 0.0) {
+        return Err(Error::Usage("updates per step must be a finite number ≥ 0".into()));
+    }
+    let tasks = match config.algorithm {
+        Algorithm::SacxRhpo => TASKS,
+        Algorithm::Mpo => 1,
+    };
+    if config.learner.tasks != tasks {
+        return Err(Error::Usage(format!(
+            "this algorithm learns {tasks} task(s), the learner is set up for {}",
+            config.learner.tasks
+        )));
+    }
+    std::fs::create_dir_all(&config.out)?;
+    let (agent_path, state_path, log_path, metrics_path) = run_paths(&config.out);
+    let dims = Dims { observation: STACKED, action: ACTION_DIM };
+    let ticks = config.rig.controller.episode_ticks;
+    let shaped_only = config.algorithm == Algorithm::Mpo;
+    let main = config.algorithm.main_task();
+
+    // The agent, its progress and its replay: fresh, or from the run's last checkpoint.
+    let (mut agent, mut state) = if config.resume {
+        let text = std::fs::read_to_string(&state_path)?;
+        let state: RunState = serde_json::from_str(&text).map_err(|e| io_format(&state_path, e))?;
+        if state.algorithm != config.algorithm {
+            return Err(Error::Usage(format!("{} was trained with {:?}", config.out.display(), state.algorithm)));
+        }
+        let state = RunState { generation: state.generation + 1, ..state };
+        (Agent::load(&agent_path)?, state)
+    } else {
+        if state_path.exists() {
+            return Err(Error::Usage(format!(
+                "{} holds a run already: --resume it or choose another --out",
+                config.out.display()
+            )));
+        }
+        let scheduler =
+            Scheduler::new(SchedulerConfig { tasks, segments: config.segments, ..SchedulerConfig::default() });
+        let state = RunState { algorithm: config.algorithm, generation: 0, episodes_done: 0, env_steps: 0, scheduler };
+        (Agent::new(config.learner.clone(), dims, u64::from(config.seed))?, state)
+    };
+    let (mut log, recovered) = ReplayLog::open(&log_path)?;
+    for t in recovered.transitions {
+        agent.observe(t)?;
+    }
+    // An episode the log holds only part of (killed while it was written) ends where it stops;
+    // it is run again whole, under a new generation of episode ids.
+    agent.close_open_episodes();
+    if let Some(dir) = config.reload_replay.as_ref().filter(|_| !config.resume) {
+        let (_, reloaded) = ReplayLog::open(&run_paths(dir).2)?;
+        for t in reloaded.transitions {
+            log.append(&t)?;
+            agent.observe(t)?;
+        }
+    }
+    // Metrics rows past the checkpoint belong to episodes that will be run again.
+    let rows = std::fs::read_to_string(&metrics_path).unwrap_or_default();
+    let kept: Vec<&str> = rows.lines().skip(1).take(state.episodes_done as usize).collect();
+    write_atomic(
+        &metrics_path,
+        format!("{METRICS_HEADER}\n{}", kept.iter().map(|r| format!("{r}\n")).collect::<String>()).as_bytes(),
+    )?;
+    let mut metrics = OpenOptions::new().append(true).open(&metrics_path)?;
+
+    let mut rng = SmallRng::seed_from_u64(u64::from(config.seed) ^ u64::from(state.episodes_done) << 32);
+    let episode_base = state.episodes_done;
+    if state.episodes_done == 0 && !config.resume {
+        seed_with_expert(config, &mut agent, &mut log, shaped_only)?;
+    }
+
+    // Actors: episode ids are spread round-robin; each actor has its own cell and controller.
+    let remaining = config.episodes.saturating_sub(state.episodes_done);
+    let (report_tx, report_rx) = unbounded::<Result<EpisodeReport, Error>>();
+    let mut shared = Vec::new();
+    let mut handles = Vec::new();
+    for actor in 0..config.actors.min(remaining.max(1) as usize) {
+        let plans = (0..2).map(|_| plan(config.algorithm, &state.scheduler, config.segments, &mut rng)).collect();
+        let slot = Arc::new(Mutex::new(ActorShared { snapshot: agent.snapshot(), plans, steps: Vec::new() }));
+        shared.push(slot.clone());
+        let requests: Vec<EpisodeRequest> = (episode_base..config.episodes)
+            .filter(|e| (e - episode_base) as usize % config.actors == actor)
+            .map(|e| EpisodeRequest {
+                episode: e + 1,
+                seed: config.seed.wrapping_add(e),
+                orientation: OrientationRequest::Random,
+                stop_on_success: false,
+                record: true,
+            })
+            .collect();
+        let rig = config.rig.clone();
+        let tx = report_tx.clone();
+        let segments = config.segments;
+        let generation = u64::from(state.generation) << 32;
+        let seed = u64::from(config.seed) * 1000 + actor as u64 + u64::from(episode_base) * 7919;
+        handles.push(thread::spawn(move || {
+            let policy_slot = slot.clone();
+            let limits = rig.controller.action.clone();
+            let factory: PolicyFactory = Box::new(move || {
+                Box::new(LearnedPolicy::new(policy_slot, ticks, ActMode::Sample, limits, seed))
+                    as Box<dyn Policy + Send>
+            });
+            let sink = tx.clone();
+            let result = run_episodes(
+                &rig,
+                factory,
+                requests,
+                move |outcome| {
+                    let acted = slot.lock().map(|s| s.steps.clone()).unwrap_or_default();
+                    let episode = generation | u64::from(outcome.request.episode);
+                    let transitions = transitions(outcome, &acted, episode, shaped_only);
+                    let (returns, intentions, segment_main_returns) =
+                        summarise(&transitions, &acted, outcome, segments, ticks, main);
+                    let success = outcome.success.succeeded();
+                    let report =
+                        EpisodeReport { actor, transitions, intentions, segment_main_returns, returns, success };
+                    let _ = sink.send(Ok(report));
+                },
+                |_, _| {},
+            );
+            if let Err(e) = result {
+                let _ = tx.send(Err(e));
+            }
+        }));
+    }
+    drop(report_tx);
+
+    let result =
+        learn(config, &mut agent, &mut state, &mut log, &mut metrics, &report_rx, &shared, &mut rng, &mut progress);
+    // Actors finish their episodes (or stop when the learner has gone).
+    drop(report_rx);
+    for handle in handles {
+        let _ = handle.join();
+    }
+    result?;
+    checkpoint(&agent, &state, &log, &config.out)?;
+    Ok(TrainSummary { episodes: state.episodes_done, updates: agent.updates(), replay: agent.replay().len() })
+}
+
+/// The learner's loop: take episodes as they come, update between them.
+#[allow(clippy::too_many_arguments)]
+fn learn(
+    config: &TrainConfig,
+    agent: &mut Agent,
+    state: &mut RunState,
+    log: &mut ReplayLog,
+    metrics: &mut std::fs::File,
+    reports: &Receiver<Result<EpisodeReport, Error>>,
+    shared: &[Arc<Mutex<ActorShared>>],
+    rng: &mut SmallRng,
+    progress: &mut impl FnMut(&EpisodeMetrics),
+) -> Result<(), Error> {
+    let mut replay_sampleable = true;
+    while state.episodes_done < config.episodes {
+        let wanted = config.updates_per_step * state.env_steps as f64;
+        let can_update =
+            replay_sampleable && (agent.updates() as f64) < wanted && agent.replay().len() >= agent.config().min_replay;
+        let report = if can_update {
+            match reports.try_recv() {
+                Ok(report) => Some(report),
+                Err(TryRecvError::Empty) => None,
+                Err(TryRecvError::Disconnected) => break,
+            }
+        } else {
+            match reports.recv() {
+                Ok(report) => Some(report),
+                Err(_) => break,
+            }
+        };
+        let Some(report) = report else {
+            replay_sampleable = agent.update().is_some();
+            continue;
+        };
+        let report = report?;
+        replay_sampleable = true;
+        state.env_steps += report.transitions.len() as u64;
+        for t in report.transitions {
+            log.append(&t)?;
+            agent.observe(t)?;
+        }
+        state.scheduler.update(&report.intentions, &report.segment_main_returns);
+        state.episodes_done += 1;
+        if let Some(slot) = shared.get(report.actor)
+            && let Ok(mut s) = slot.lock()
+        {
+            s.snapshot = agent.snapshot();
+            s.plans.push_back(plan(config.algorithm, &state.scheduler, config.segments, rng));
+        }
+        let row = EpisodeMetrics {
+            episode: state.episodes_done,
+            actor: report.actor,
+            intentions: report.intentions,
+            returns: report.returns,
+            success: report.success,
+            updates: agent.updates(),
+            replay: agent.replay().len(),
+        };
+        writeln!(metrics, "{}", row.csv())?;
+        progress(&row);
+        if state.episodes_done.is_multiple_of(config.checkpoint_every) {
+            checkpoint(agent, state, log, &config.out)?;
+        }
+    }
+    Ok(())
+}
+
+/// Scripted-expert episodes into replay (and the log) before learning.
+fn seed_with_expert(
+    config: &TrainConfig,
+    agent: &mut Agent,
+    log: &mut ReplayLog,
+    shaped_only: bool,
+) -> Result<(), Error> {
+    if config.seed_expert_episodes == 0 {
+        return Ok(());
+    }
+    let geometry = ExpertGeometry::of_cell(&config.rig.cell);
+    let factory: PolicyFactory =
+        Box::new(move || Box::new(ScriptedExpert::new(geometry, ExpertConfig::default())) as Box<dyn Policy + Send>);
+    // Expert episodes are numbered above any learning episode, so the two never share an id.
+    let requests = (0..config.seed_expert_episodes)
+        .map(|i| EpisodeRequest {
+            episode: u32::MAX - i,
+            seed: config.seed.wrapping_add(1_000_000 + i),
+            orientation: OrientationRequest::Random,
+            stop_on_success: false,
+            record: true,
+        })
+        .collect();
+    let collected = Mutex::new(Vec::new());
+    run_episodes(
+        &config.rig,
+        factory,
+        requests,
+        |outcome| {
+            let acted = acted_from_recording(outcome, &config.rig);
+            let episode = u64::from(outcome.request.episode);
+            if let Ok(mut c) = collected.lock() {
+                c.extend(transitions(outcome, &acted, episode, shaped_only));
+            }
+        },
+        |_, _| {},
+    )?;
+    for t in collected.into_inner().unwrap_or_default() {
+        log.append(&t)?;
+        agent.observe(t)?;
+    }
+    Ok(())
+}
+
+/// Agent and progress written atomically, the replay log synced.
+fn checkpoint(agent: &Agent, state: &RunState, log: &ReplayLog, out: &Path) -> Result<(), Error> {
+    let (agent_path, state_path, _, _) = run_paths(out);
+    log.sync()?;
+    agent.save(&agent_path)?;
+    let json = serde_json::to_string_pretty(state).map_err(|e| Error::Usage(e.to_string()))?;
+    write_atomic(&state_path, json.as_bytes())
+}

@@ -1,0 +1,101 @@
+//! `peg train` end to end on the real cell: both algorithms, and a run killed with SIGKILL that
+//! `--resume` continues from its last checkpoint with all of its replay.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use offboard::learner::agent::Agent;
+use offboard::learner::replay_log::ReplayLog;
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("peg-train-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn peg(args: &[&str], out: &Path) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_peg"));
+    command.arg("train").args(args).arg("--out").arg(out);
+    command
+}
+
+fn metric_rows(out: &Path) -> Vec<String> {
+    std::fs::read_to_string(out.join("metrics.csv")).unwrap().lines().skip(1).map(str::to_string).collect()
+}
+
+fn logged(out: &Path) -> usize {
+    ReplayLog::open(&out.join("replay.log")).unwrap().1.transitions.len()
+}
+
+#[test]
+fn both_algorithms_train_end_to_end_on_the_cell() {
+    for algo in ["sacx-rhpo", "mpo"] {
+        let out = scratch(algo);
+        let status = peg(
+            &["--algo", algo, "--episodes", "2", "--actors", "1", "--min-replay", "300", "--updates-per-step", "0.002"],
+            &out,
+        )
+        .status()
+        .unwrap();
+        assert!(status.success(), "{algo}: {status}");
+        let rows = metric_rows(&out);
+        assert_eq!(rows.len(), 2, "{algo}: {rows:?}");
+        assert!(rows[0].starts_with("1,0,") && rows[1].starts_with("2,0,"));
+        assert_eq!(logged(&out), 2 * 600, "{algo}: one transition per tick");
+        let agent = Agent::load(&out.join("agent.ckpt")).unwrap();
+        assert!(agent.updates() >= 1, "{algo}: no learner update ran");
+        assert_eq!(agent.config().tasks, if algo == "mpo" { 1 } else { 7 });
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+}
+
+#[test]
+fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
+    let out = scratch("killed");
+    let args = [
+        "--episodes",
+        "8",
+        "--episode-ticks",
+        "100",
+        "--checkpoint-every",
+        "2",
+        "--min-replay",
+        "150",
+        "--updates-per-step",
+        "0.01",
+    ];
+    let mut child = peg(&args, &out).spawn().unwrap();
+    // Kill it once a checkpoint exists and the next episode is under way.
+    let started = Instant::now();
+    loop {
+        let rows = if out.join("metrics.csv").exists() { metric_rows(&out).len() } else { 0 };
+        if rows >= 3 {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(240), "the run made no progress");
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before it could be killed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let before_kill = logged(&out);
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("state.json")).unwrap()).unwrap();
+    let checkpointed = state["episodes_done"].as_u64().unwrap();
+    assert!(checkpointed >= 2 && checkpointed.is_multiple_of(2), "checkpoint at {checkpointed} episodes");
+    assert!(before_kill >= 2 * 100, "{before_kill} transitions logged before the kill");
+
+    let status = peg(&[&args[..], &["--resume"]].concat(), &out).status().unwrap();
+    assert!(status.success(), "{status}");
+    let rows = metric_rows(&out);
+    let episodes: Vec<&str> = rows.iter().map(|r| r.split(',').next().unwrap()).collect();
+    assert_eq!(episodes, ["1", "2", "3", "4", "5", "6", "7", "8"], "one row per episode");
+    // Everything logged before the kill is still in replay (a torn record aside), and the rerun
+    // episodes were added.
+    let rerun = 8 - checkpointed as usize;
+    assert_eq!(logged(&out), before_kill + rerun * 100);
+    let agent = Agent::load(&out.join("agent.ckpt")).unwrap();
+    assert!(agent.updates() > 0);
+    std::fs::remove_dir_all(&out).unwrap();
+}

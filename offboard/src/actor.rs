@@ -7,7 +7,7 @@
 //! [`transitions`], which pairs each step with the rewards and the observation stack of the
 //! next one once the episode is over.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 
 use protocol::link::{Action, EndReason, EpisodeStart, ObservationMsg};
@@ -46,14 +46,16 @@ pub struct ActorShared {
     /// per episode; the owner plans ahead so that the next episode never waits for it. When
     /// none is left, the last one is used again.
     pub plans: VecDeque<Vec<usize>>,
-    /// Steps of the episode running (or just ended).
-    pub steps: Vec<ActedStep>,
+    /// Steps of each episode not yet collected, by episode number: the next episode may start
+    /// before its owner has taken the last one's.
+    pub steps: BTreeMap<u32, Vec<ActedStep>>,
 }
 
 /// The learned policy as a [`Policy`] for the learner link.
 pub struct LearnedPolicy {
     shared: Arc<Mutex<ActorShared>>,
     snapshot: Option<PolicySnapshot>,
+    episode: u32,
     intentions: Vec<usize>,
     episode_ticks: u32,
     mode: ActMode,
@@ -74,6 +76,7 @@ impl LearnedPolicy {
         Self {
             shared,
             snapshot: None,
+            episode: 0,
             intentions: Vec::new(),
             episode_ticks: episode_ticks.max(1),
             mode,
@@ -92,14 +95,15 @@ impl LearnedPolicy {
 }
 
 impl Policy for LearnedPolicy {
-    fn begin_episode(&mut self, _start: &EpisodeStart) {
+    fn begin_episode(&mut self, start: &EpisodeStart) {
+        self.episode = start.tag.episode;
+        self.stack.reset();
         let Ok(mut shared) = self.shared.lock() else { return };
         self.snapshot = Some(shared.snapshot.clone());
         if let Some(plan) = shared.plans.pop_front() {
             self.intentions = plan;
         }
-        shared.steps.clear();
-        self.stack.reset();
+        shared.steps.insert(self.episode, Vec::new());
     }
 
     fn act(&mut self, obs: &ObservationMsg) -> Option<Action> {
@@ -109,7 +113,7 @@ impl Policy for LearnedPolicy {
         let acted = self.snapshot.as_ref()?.act(&observation, task, self.mode, &mut self.rng).ok()?;
         let action = from_box(&acted.action, &self.limits);
         if let Ok(mut shared) = self.shared.lock() {
-            shared.steps.push(ActedStep {
+            shared.steps.entry(self.episode).or_default().push(ActedStep {
                 tick: obs.tag.tick,
                 observation,
                 action: acted.action,

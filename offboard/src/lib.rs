@@ -3,8 +3,10 @@
 
 pub mod actor;
 mod error;
+pub mod evaluate;
 pub mod expert;
 pub mod features;
+pub mod flips;
 pub mod frames;
 pub mod learner;
 pub mod policy;

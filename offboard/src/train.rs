@@ -345,7 +345,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     let mut handles = Vec::new();
     for actor in 0..config.actors.min(remaining.max(1) as usize) {
         let plans = (0..2).map(|_| plan(config.algorithm, &state.scheduler, config.segments, &mut rng)).collect();
-        let slot = Arc::new(Mutex::new(ActorShared { snapshot: agent.snapshot(), plans, steps: Vec::new() }));
+        let slot = Arc::new(Mutex::new(ActorShared { snapshot: agent.snapshot(), plans, steps: Default::default() }));
         shared.push(slot.clone());
         let requests: Vec<EpisodeRequest> = (episode_base..config.episodes)
             .filter(|e| (e - episode_base) as usize % config.actors == actor)
@@ -375,7 +375,8 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
                 factory,
                 requests,
                 move |outcome| {
-                    let acted = slot.lock().map(|s| s.steps.clone()).unwrap_or_default();
+                    let episode_steps = slot.lock().ok().and_then(|mut s| s.steps.remove(&outcome.request.episode));
+                    let acted = episode_steps.unwrap_or_default();
                     let episode = generation | u64::from(outcome.request.episode);
                     let transitions = transitions(outcome, &acted, episode, shaped_only);
                     let (returns, intentions, segment_main_returns) =

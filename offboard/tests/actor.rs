@@ -37,7 +37,7 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
     let shared = Arc::new(Mutex::new(ActorShared {
         snapshot: agent.snapshot(),
         plans: [vec![0, 3, 6]].into(),
-        steps: Vec::new(),
+        steps: Default::default(),
     }));
     let policy_shared = shared.clone();
     let limits = config.controller.action.clone();
@@ -56,7 +56,7 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
     run_episodes(&config, factory, vec![request], move |o| *sink.lock().unwrap() = Some(o.clone()), |_, _| {}).unwrap();
     let outcome = outcome.lock().unwrap().take().expect("the episode ran");
     assert_eq!(outcome.end.reason, EndReason::Steps);
-    let acted = shared.lock().unwrap().steps.clone();
+    let acted = shared.lock().unwrap().steps.remove(&1).expect("episode 1's steps");
     assert!(acted.len() >= TICKS as usize, "the policy acted on {} observations", acted.len());
     // The intentions split the episode in three.
     assert_eq!((acted[0].task, acted[25].task, acted[59].task), (0, 3, 6));

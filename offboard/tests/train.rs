@@ -1,5 +1,5 @@
-//! `peg train` end to end on the real cell: both algorithms, and a run killed with SIGKILL that
-//! `--resume` continues from its last checkpoint with all of its replay.
+//! `peg train` and `peg eval` end to end on the real cell: both algorithms, and a run killed with
+//! SIGKILL that `--resume` continues from its last checkpoint with all of its replay.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -46,6 +46,24 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
         let agent = Agent::load(&out.join("agent.ckpt")).unwrap();
         assert!(agent.updates() >= 1, "{algo}: no learner update ran");
         assert_eq!(agent.config().tasks, if algo == "mpo" { 1 } else { 7 });
+
+        // `peg eval` runs the trained policy's mean and reports as `peg run` does, with flips.
+        let eval_out = out.join("eval");
+        let status = Command::new(env!("CARGO_BIN_EXE_peg"))
+            .args(["eval", "--episodes", "1", "--orientation", "wrong", "--checkpoint"])
+            .arg(out.join("agent.ckpt"))
+            .arg("--out")
+            .arg(&eval_out)
+            .status()
+            .unwrap();
+        assert!(status.success(), "{algo} eval: {status}");
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(eval_out.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["episodes"], 1, "{summary}");
+        let flips: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(eval_out.join("flips.json")).unwrap()).unwrap();
+        assert_eq!(flips["episodes"].as_array().unwrap().len(), 1);
+        assert!(flips["drops"].is_u64() && flips["pokes"].is_u64());
         std::fs::remove_dir_all(&out).unwrap();
     }
 }

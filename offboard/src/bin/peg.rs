@@ -28,6 +28,8 @@ enum Command {
     Run(RunArgs),
     /// Train an agent on the simulated cell (SAC-X + RHPO, or the MPO baseline).
     Train(TrainArgs),
+    /// Evaluate a trained agent: the policy's mean on the main task, with its flips.
+    Eval(EvalArgs),
     /// Replay a recorded episode and check it is bit-identical.
     Replay {
         /// A file written by `peg run --record`.
@@ -146,11 +148,34 @@ struct TrainArgs {
     episode_ticks: u32,
 }
 
+#[derive(Args)]
+struct EvalArgs {
+    /// An agent checkpoint (`agent.ckpt` of a `peg train` run).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    episodes: u32,
+    /// Initial tip orientation.
+    #[arg(long, value_enum, default_value = "random")]
+    orientation: Orientation,
+    /// Seed of the first episode; episode i uses seed + i.
+    #[arg(long, default_value_t = 1)]
+    seed: u32,
+    /// Output directory for episodes.jsonl, summary.json and flips.json.
+    #[arg(long, default_value = "runs/eval")]
+    out: PathBuf,
+    /// Ticks per episode.
+    #[arg(long, default_value_t = 600)]
+    episode_ticks: u32,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run(args),
         Command::Train(args) => train(args),
+        Command::Eval(args) => eval(args),
         Command::Replay { file } => offboard::recording::replay(&file).map(|report| {
             println!("{report}");
         }),
@@ -285,6 +310,32 @@ fn train(args: TrainArgs) -> Result<(), Error> {
         summary.updates,
         summary.replay,
         config.out.display()
+    );
+    Ok(())
+}
+
+fn eval(args: EvalArgs) -> Result<(), Error> {
+    let mut rig = RigConfig::default();
+    rig.controller.episode_ticks = args.episode_ticks;
+    let config = offboard::evaluate::EvalConfig {
+        checkpoint: args.checkpoint,
+        episodes: args.episodes,
+        orientation: args.orientation.into(),
+        seed: args.seed,
+        out: args.out,
+        rig,
+    };
+    let bar = ProgressBar::new(u64::from(args.episodes));
+    let progress = bar.clone();
+    let evaluation = offboard::evaluate::evaluate(&config, move |record| {
+        progress.println(record.line());
+        progress.inc(1);
+    })?;
+    bar.finish_and_clear();
+    println!("{}", evaluation.summary.table());
+    println!(
+        "  flips by drop             {:>10}\n  flips by poke             {:>10}",
+        evaluation.flips.drops, evaluation.flips.pokes
     );
     Ok(())
 }

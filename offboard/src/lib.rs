@@ -9,6 +9,7 @@ pub mod features;
 pub mod flips;
 pub mod frames;
 pub mod learner;
+pub mod plots;
 pub mod policy;
 pub mod pose;
 pub mod recording;

@@ -30,6 +30,12 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained agent: the policy's mean on the main task, with its flips.
     Eval(EvalArgs),
+    /// Draw a training run's figures (rewards.png, intentions.png) from its metrics.csv.
+    Plot {
+        /// A `peg train` run directory.
+        #[arg(long)]
+        run: PathBuf,
+    },
     /// Replay a recorded episode and check it is bit-identical.
     Replay {
         /// A file written by `peg run --record`.
@@ -176,6 +182,11 @@ fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
+        Command::Plot { run } => offboard::plots::plot_run(&run).map(|paths| {
+            for p in paths {
+                println!("{}", p.display());
+            }
+        }),
         Command::Replay { file } => offboard::recording::replay(&file).map(|report| {
             println!("{report}");
         }),
@@ -304,6 +315,10 @@ fn train(args: TrainArgs) -> Result<(), Error> {
         bar.set_message(format!("{} updates, {} in replay, {successes} successes", m.updates, m.replay));
     })?;
     bar.finish();
+    // The figures are a convenience: a run without them is still whole (`peg plot` redraws them).
+    if let Err(e) = offboard::plots::plot_run(&config.out) {
+        eprintln!("peg: no plots: {e}");
+    }
     println!(
         "trained {} episodes: {} updates, {} transitions in replay; run in {}",
         summary.episodes,

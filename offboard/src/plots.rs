@@ -1,0 +1,169 @@
+//! The paper's training figures from a run's `metrics.csv`: each task's episode return as a
+//! moving mean over 50 episodes (`rewards.png`), and how often the scheduler chose each intention,
+//! over the same window (`intentions.png`).
+//!
+//! Text is drawn with DejaVu Sans from the system (Debian's fonts-dejavu-core), through plotters'
+//! pure-Rust glyph rasteriser.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use plotters::style::{FontStyle, register_font};
+
+use crate::Error;
+use crate::rewards::{TASKS, Task};
+
+/// Episodes per moving-mean window.
+pub const WINDOW: usize = 50;
+/// Where the font is looked for.
+const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+
+/// One episode of `metrics.csv`, as far as the plots need it.
+#[derive(Debug, Clone, PartialEq)]
+struct Row {
+    intentions: Vec<usize>,
+    returns: [f64; TASKS],
+}
+
+fn parse(path: &Path) -> Result<Vec<Row>, Error> {
+    let text = std::fs::read_to_string(path)?;
+    let bad = |line: usize, what: &str| Error::Format {
+        path: path.display().to_string(),
+        message: format!("line {line}: {what}"),
+    };
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.len() < 4 + TASKS {
+            return Err(bad(i + 1, "too few fields"));
+        }
+        let intentions = fields[2]
+            .split('+')
+            .filter(|s| !s.is_empty())
+            .map(|name| Task::ALL.iter().position(|t| t.name() == name).ok_or_else(|| bad(i + 1, "unknown intention")))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut returns = [0.0; TASKS];
+        for (r, field) in returns.iter_mut().zip(&fields[4..4 + TASKS]) {
+            *r = field.parse().map_err(|_| bad(i + 1, "a return is not a number"))?;
+        }
+        rows.push(Row { intentions, returns });
+    }
+    Ok(rows)
+}
+
+/// Means of `values` over trailing windows of up to [`WINDOW`] episodes.
+fn moving_mean(values: &[f64]) -> Vec<(f64, f64)> {
+    let mut sum = 0.0;
+    (0..values.len())
+        .map(|i| {
+            sum += values[i];
+            if i >= WINDOW {
+                sum -= values[i - WINDOW];
+            }
+            ((i + 1) as f64, sum / (i + 1).min(WINDOW) as f64)
+        })
+        .collect()
+}
+
+fn font_ready() -> Result<(), Error> {
+    static LOADED: OnceLock<Result<(), String>> = OnceLock::new();
+    LOADED
+        .get_or_init(|| {
+            let bytes = std::fs::read(FONT).map_err(|e| format!("{FONT}: {e} (install fonts-dejavu-core)"))?;
+            register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
+                .map_err(|_| format!("{FONT} is not a usable TrueType font"))
+        })
+        .clone()
+        .map_err(Error::Usage)
+}
+
+fn plot_error(e: impl std::fmt::Display) -> Error {
+    Error::Usage(format!("plot: {e}"))
+}
+
+/// One figure: a line per series, against the episode.
+fn figure(path: &Path, title: &str, y_label: &str, series: &[(&str, Vec<(f64, f64)>)]) -> Result<(), Error> {
+    let episodes = series.iter().map(|(_, s)| s.len()).max().unwrap_or(0).max(1) as f64;
+    let top = series.iter().flat_map(|(_, s)| s.iter().map(|p| p.1)).fold(0.0f64, f64::max).max(1e-6) * 1.05;
+    let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(1.0..episodes.max(2.0), 0.0..top)
+        .map_err(plot_error)?;
+    chart.configure_mesh().x_desc("episode").y_desc(y_label).draw().map_err(plot_error)?;
+    for (i, (name, points)) in series.iter().enumerate() {
+        let colour = Palette99::pick(i).to_rgba();
+        chart
+            .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(2)))
+            .map_err(plot_error)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_error)?;
+    root.present().map_err(plot_error)
+}
+
+/// Writes `rewards.png` and `intentions.png` beside the run's `metrics.csv`; returns their paths.
+pub fn plot_run(run: &Path) -> Result<[PathBuf; 2], Error> {
+    let rows = parse(&run.join("metrics.csv"))?;
+    if rows.is_empty() {
+        return Err(Error::Usage(format!("{}: no episodes to plot yet", run.display())));
+    }
+    font_ready()?;
+    let rewards: Vec<(&str, Vec<(f64, f64)>)> = Task::ALL
+        .iter()
+        .map(|task| (task.name(), moving_mean(&rows.iter().map(|r| r.returns[task.index()]).collect::<Vec<_>>())))
+        .collect();
+    let rewards_path = run.join("rewards.png");
+    figure(&rewards_path, "Reward per task", &format!("episode return (mean of {WINDOW})"), &rewards)?;
+    let share = |task: usize| -> Vec<f64> {
+        rows.iter()
+            .map(|r| r.intentions.iter().filter(|&&t| t == task).count() as f64 / r.intentions.len().max(1) as f64)
+            .collect()
+    };
+    let intentions: Vec<(&str, Vec<(f64, f64)>)> =
+        Task::ALL.iter().map(|task| (task.name(), moving_mean(&share(task.index())))).collect();
+    let intentions_path = run.join("intentions.png");
+    figure(&intentions_path, "Scheduler's intentions", &format!("share of segments (mean of {WINDOW})"), &intentions)?;
+    Ok([rewards_path, intentions_path])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moving_mean_uses_the_trailing_window() {
+        let values: Vec<f64> = (0..120).map(f64::from).collect();
+        let m = moving_mean(&values);
+        assert_eq!(m[0], (1.0, 0.0));
+        assert_eq!(m[9].1, 4.5);
+        // Episodes 71..=120 (values 70..=119).
+        assert_eq!(m[119].1, 94.5);
+    }
+
+    #[test]
+    fn a_run_is_plotted_and_bad_metrics_are_refused() {
+        let dir = std::env::temp_dir().join(format!("peg-plots-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut csv =
+            String::from("episode,actor,intentions,success,reach,open,grasp,lift,push,align,insert,updates,replay\n");
+        for e in 1..=80 {
+            csv.push_str(&format!("{e},0,reach+grasp+insert,0,{},{},0,0,0,0,{},0,0\n", e as f64 * 0.5, 100.0, e / 40));
+        }
+        std::fs::write(dir.join("metrics.csv"), &csv).unwrap();
+        for png in plot_run(&dir).unwrap() {
+            let bytes = std::fs::read(&png).unwrap();
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", png.display());
+            assert!(bytes.len() > 10_000, "{} holds almost nothing", png.display());
+        }
+        std::fs::write(dir.join("metrics.csv"), "header\n1,0,dance,0,1,2,3,4,5,6,7,0,0\n").unwrap();
+        assert!(matches!(plot_run(&dir), Err(Error::Format { .. })));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -49,6 +49,8 @@ pub struct ActorShared {
     /// Steps of each episode not yet collected, by episode number: the next episode may start
     /// before its owner has taken the last one's.
     pub steps: BTreeMap<u32, Vec<ActedStep>>,
+    /// The owner wants no more episodes.
+    pub stopped: bool,
 }
 
 /// The learned policy as a [`Policy`] for the learner link.

@@ -78,6 +78,7 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
         snapshot: agent.snapshot(),
         plans: VecDeque::from([vec![main]]),
         steps: Default::default(),
+        stopped: false,
     }));
     let ticks = config.rig.controller.episode_ticks;
     let limits = config.rig.controller.action.clone();

@@ -344,8 +344,13 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     let mut shared = Vec::new();
     let mut handles = Vec::new();
     for actor in 0..config.actors.min(remaining.max(1) as usize) {
-        let plans = (0..2).map(|_| plan(config.algorithm, &state.scheduler, config.segments, &mut rng)).collect();
-        let slot = Arc::new(Mutex::new(ActorShared { snapshot: agent.snapshot(), plans, steps: Default::default() }));
+        let plans = [plan(config.algorithm, &state.scheduler, config.segments, &mut rng)].into();
+        let slot = Arc::new(Mutex::new(ActorShared {
+            snapshot: agent.snapshot(),
+            plans,
+            steps: Default::default(),
+            stopped: false,
+        }));
         shared.push(slot.clone());
         let requests: Vec<EpisodeRequest> = (episode_base..config.episodes)
             .filter(|e| (e - episode_base) as usize % config.actors == actor)
@@ -363,33 +368,47 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
         let generation = u64::from(state.generation) << 32;
         let seed = u64::from(config.seed) * 1000 + actor as u64 + u64::from(episode_base) * 7919;
         handles.push(thread::spawn(move || {
-            let policy_slot = slot.clone();
-            let limits = rig.controller.action.clone();
-            let factory: PolicyFactory = Box::new(move || {
-                Box::new(LearnedPolicy::new(policy_slot, ticks, ActMode::Sample, limits, seed))
-                    as Box<dyn Policy + Send>
-            });
-            let sink = tx.clone();
-            let result = run_episodes(
-                &rig,
-                factory,
-                requests,
-                move |outcome| {
-                    let episode_steps = slot.lock().ok().and_then(|mut s| s.steps.remove(&outcome.request.episode));
-                    let acted = episode_steps.unwrap_or_default();
-                    let episode = generation | u64::from(outcome.request.episode);
-                    let transitions = transitions(outcome, &acted, episode, shaped_only);
-                    let (returns, intentions, segment_main_returns) =
-                        summarise(&transitions, &acted, outcome, segments, ticks, main);
-                    let success = outcome.success.succeeded();
-                    let report =
-                        EpisodeReport { actor, transitions, intentions, segment_main_returns, returns, success };
-                    let _ = sink.send(Ok(report));
-                },
-                |_, _| {},
-            );
-            if let Err(e) = result {
-                let _ = tx.send(Err(e));
+            // One episode at a time, each started only once the learner has planned it: the
+            // learner holds an actor back while its updates lag behind the ratio.
+            for request in requests {
+                if !wait_for_plan(&slot) {
+                    return;
+                }
+                let policy_slot = slot.clone();
+                let limits = rig.controller.action.clone();
+                let factory: PolicyFactory = Box::new(move || {
+                    Box::new(LearnedPolicy::new(
+                        policy_slot,
+                        ticks,
+                        ActMode::Sample,
+                        limits,
+                        seed ^ u64::from(request.episode),
+                    )) as Box<dyn Policy + Send>
+                });
+                let sink = tx.clone();
+                let slot = slot.clone();
+                let result = run_episodes(
+                    &rig,
+                    factory,
+                    vec![request],
+                    move |outcome| {
+                        let episode_steps = slot.lock().ok().and_then(|mut s| s.steps.remove(&outcome.request.episode));
+                        let acted = episode_steps.unwrap_or_default();
+                        let episode = generation | u64::from(outcome.request.episode);
+                        let transitions = transitions(outcome, &acted, episode, shaped_only);
+                        let (returns, intentions, segment_main_returns) =
+                            summarise(&transitions, &acted, outcome, segments, ticks, main);
+                        let success = outcome.success.succeeded();
+                        let report =
+                            EpisodeReport { actor, transitions, intentions, segment_main_returns, returns, success };
+                        let _ = sink.send(Ok(report));
+                    },
+                    |_, _| {},
+                );
+                if let Err(e) = result {
+                    let _ = tx.send(Err(e));
+                    return;
+                }
             }
         }));
     }
@@ -397,7 +416,12 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
 
     let result =
         learn(config, &mut agent, &mut state, &mut log, &mut metrics, &report_rx, &shared, &mut rng, &mut progress);
-    // Actors finish their episodes (or stop when the learner has gone).
+    // Actors finish the episode they are in, and start no other.
+    for slot in &shared {
+        if let Ok(mut s) = slot.lock() {
+            s.stopped = true;
+        }
+    }
     drop(report_rx);
     for handle in handles {
         let _ = handle.join();
@@ -407,7 +431,21 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     Ok(TrainSummary { episodes: state.episodes_done, updates: agent.updates(), replay: agent.replay().len() })
 }
 
-/// The learner's loop: take episodes as they come, update between them.
+/// Waits until the learner has planned the actor's next episode; false once it has stopped.
+fn wait_for_plan(slot: &Mutex<ActorShared>) -> bool {
+    loop {
+        match slot.lock() {
+            Ok(s) if s.stopped => return false,
+            Ok(s) if !s.plans.is_empty() => return true,
+            Ok(_) => {}
+            Err(_) => return false,
+        }
+        thread::sleep(std::time::Duration::from_millis(2));
+    }
+}
+
+/// The learner's loop: take episodes as they come, update between them, and let an actor start
+/// its next episode once the updates are within one episode of the ratio.
 #[allow(clippy::too_many_arguments)]
 fn learn(
     config: &TrainConfig,
@@ -421,10 +459,22 @@ fn learn(
     progress: &mut impl FnMut(&EpisodeMetrics),
 ) -> Result<(), Error> {
     let mut replay_sampleable = true;
+    let mut waiting: Vec<usize> = Vec::new();
+    let slack = config.updates_per_step * f64::from(config.rig.controller.episode_ticks);
     while state.episodes_done < config.episodes {
-        let wanted = config.updates_per_step * state.env_steps as f64;
-        let can_update =
-            replay_sampleable && (agent.updates() as f64) < wanted && agent.replay().len() >= agent.config().min_replay;
+        let debt = config.updates_per_step * state.env_steps as f64 - agent.updates() as f64;
+        let learning = replay_sampleable && agent.replay().len() >= agent.config().min_replay;
+        if debt <= slack || !learning {
+            for actor in waiting.drain(..) {
+                if let Some(slot) = shared.get(actor)
+                    && let Ok(mut s) = slot.lock()
+                {
+                    s.snapshot = agent.snapshot();
+                    s.plans.push_back(plan(config.algorithm, &state.scheduler, config.segments, rng));
+                }
+            }
+        }
+        let can_update = learning && debt > 0.0;
         let report = if can_update {
             match reports.try_recv() {
                 Ok(report) => Some(report),
@@ -450,12 +500,7 @@ fn learn(
         }
         state.scheduler.update(&report.intentions, &report.segment_main_returns);
         state.episodes_done += 1;
-        if let Some(slot) = shared.get(report.actor)
-            && let Ok(mut s) = slot.lock()
-        {
-            s.snapshot = agent.snapshot();
-            s.plans.push_back(plan(config.algorithm, &state.scheduler, config.segments, rng));
-        }
+        waiting.push(report.actor);
         let row = EpisodeMetrics {
             episode: state.episodes_done,
             actor: report.actor,

@@ -38,6 +38,7 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
         snapshot: agent.snapshot(),
         plans: [vec![0, 3, 6]].into(),
         steps: Default::default(),
+        stopped: false,
     }));
     let policy_shared = shared.clone();
     let limits = config.controller.action.clone();

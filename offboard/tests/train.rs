@@ -71,17 +71,10 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
 #[test]
 fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
     let out = scratch("killed");
+    #[rustfmt::skip]
     let args = [
-        "--episodes",
-        "8",
-        "--episode-ticks",
-        "100",
-        "--checkpoint-every",
-        "2",
-        "--min-replay",
-        "150",
-        "--updates-per-step",
-        "0.01",
+        "--episodes", "8", "--episode-ticks", "100", "--checkpoint-every", "2", "--min-replay", "150",
+        "--updates-per-step", "0.05", "--batch-segments", "4",
     ];
     let mut child = peg(&args, &out).spawn().unwrap();
     // Kill it once a checkpoint exists and the next episode is under way.
@@ -113,7 +106,13 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
     // episodes were added.
     let rerun = 8 - checkpointed as usize;
     assert_eq!(logged(&out), before_kill + rerun * 100);
+    // The ratio held: actors waited for the learner, which kept within one episode (the last
+    // one's updates are not waited for) of 0.05 updates per step.
     let agent = Agent::load(&out.join("agent.ckpt")).unwrap();
-    assert!(agent.updates() > 0);
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("state.json")).unwrap()).unwrap();
+    let steps = state["env_steps"].as_u64().unwrap() as f64;
+    let (updates, owed) = (agent.updates() as f64, 0.05 * (steps - 150.0));
+    assert!(updates >= owed - 5.0 && updates <= 0.05 * steps + 1.0, "{updates} updates for {steps} steps");
     std::fs::remove_dir_all(&out).unwrap();
 }

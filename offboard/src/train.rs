@@ -3,7 +3,8 @@
 //! thread, joined by crossbeam channels.
 //!
 //! The learner stores every transition in replay and in the crash-safe replay log, updates the
-//! agent up to `updates_per_step` times per environment step, publishes the policy to the actors,
+//! agent `updates_per_step` times per environment step (an actor waits before its next episode
+//! while the learner is more than one episode behind), publishes the policy to the actors,
 //! lets the scheduler (SAC-Q, or one fixed task for MPO) pick the next episode's intentions,
 //! appends one row per episode to `metrics.csv`, and checkpoints atomically every
 //! `checkpoint_every` episodes. `resume` continues a run from its last checkpoint with all of its
@@ -80,7 +81,7 @@ pub struct TrainConfig {
     pub resume: bool,
     /// Seed of the run; episode `i` resets the cell with `seed + i`.
     pub seed: u32,
-    /// Most learner updates per environment step.
+    /// Learner updates per environment step.
     pub updates_per_step: f64,
     /// Episodes between checkpoints.
     pub checkpoint_every: u32,
@@ -398,6 +399,8 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
                         let transitions = transitions(outcome, &acted, episode, shaped_only);
                         let (returns, intentions, segment_main_returns) =
                             summarise(&transitions, &acted, outcome, segments, ticks, main);
+                        // MPO has no intentions: its one task is the shaped reward.
+                        let intentions = if shaped_only { Vec::new() } else { intentions };
                         let success = outcome.success.succeeded();
                         let report =
                             EpisodeReport { actor, transitions, intentions, segment_main_returns, returns, success };

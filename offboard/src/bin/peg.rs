@@ -131,7 +131,7 @@ struct TrainArgs {
     /// Seed of the run; episode i resets the cell with seed + i.
     #[arg(long, default_value_t = 1)]
     seed: u32,
-    /// Most learner updates per environment step.
+    /// Learner updates per environment step (actors wait for the learner to keep it).
     #[arg(long, default_value_t = 0.05)]
     updates_per_step: f64,
     /// Episodes between checkpoints.

@@ -151,10 +151,16 @@ mod tests {
     fn a_run_is_plotted_and_bad_metrics_are_refused() {
         let dir = std::env::temp_dir().join(format!("peg-plots-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let mut csv =
-            String::from("episode,actor,intentions,success,reach,open,grasp,lift,push,align,insert,updates,replay\n");
+        let mut csv = String::from(
+            "episode,actor,intentions,success,reach,open,grasp,lift,push,align,insert,drops,pokes,updates,replay\n",
+        );
         for e in 1..=80 {
-            csv.push_str(&format!("{e},0,reach+grasp+insert,0,{},{},0,0,0,0,{},0,0\n", e as f64 * 0.5, 100.0, e / 40));
+            csv.push_str(&format!(
+                "{e},0,reach+grasp+insert,0,{},{},0,0,0,0,{},0,0,0,0\n",
+                e as f64 * 0.5,
+                100.0,
+                e / 40
+            ));
         }
         std::fs::write(dir.join("metrics.csv"), &csv).unwrap();
         for png in plot_run(&dir).unwrap() {

@@ -10,7 +10,8 @@
 //! `checkpoint_every` episodes. `resume` continues a run from its last checkpoint with all of its
 //! replay.
 //!
-//! A run directory holds `agent.ckpt`, `state.json`, `replay.log` and `metrics.csv`.
+//! A run directory holds `agent.ckpt`, `state.json`, `replay.log` and `metrics.csv` (per
+//! episode: each task's return, the intentions, success, the flips by drop and by poke).
 
 use std::fs::OpenOptions;
 use std::io::Write;
@@ -28,6 +29,7 @@ use crate::Error;
 use crate::actor::{ActedStep, ActorShared, LearnedPolicy, transitions};
 use crate::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use crate::features::{ObservationStack, STACKED, features, to_box};
+use crate::flips::{FlipKind, flips};
 use crate::learner::agent::{ActMode, Agent, Dims, LearnerConfig};
 use crate::learner::replay::Transition;
 use crate::learner::replay_log::ReplayLog;
@@ -142,25 +144,30 @@ pub struct EpisodeMetrics {
     pub returns: [f64; TASKS],
     /// Insert held for 20 ticks.
     pub success: bool,
+    /// Peg flips by drop and by poke ([`crate::flips`]).
+    pub flips: [usize; 2],
     /// Learner updates so far.
     pub updates: u64,
     /// Transitions in replay.
     pub replay: usize,
 }
 
-const METRICS_HEADER: &str = "episode,actor,intentions,success,reach,open,grasp,lift,push,align,insert,updates,replay";
+const METRICS_HEADER: &str =
+    "episode,actor,intentions,success,reach,open,grasp,lift,push,align,insert,drops,pokes,updates,replay";
 
 impl EpisodeMetrics {
     fn csv(&self) -> String {
         let intentions: Vec<String> = self.intentions.iter().map(|t| Task::ALL[*t].name().to_string()).collect();
         let returns: Vec<String> = self.returns.iter().map(|r| format!("{r:.3}")).collect();
         format!(
-            "{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{}",
             self.episode,
             self.actor,
             intentions.join("+"),
             u8::from(self.success),
             returns.join(","),
+            self.flips[0],
+            self.flips[1],
             self.updates,
             self.replay
         )
@@ -175,6 +182,7 @@ struct EpisodeReport {
     segment_main_returns: Vec<f64>,
     returns: [f64; TASKS],
     success: bool,
+    flips: [usize; 2],
 }
 
 /// What a finished run did.
@@ -402,8 +410,18 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
                         // MPO has no intentions: its one task is the shaped reward.
                         let intentions = if shaped_only { Vec::new() } else { intentions };
                         let success = outcome.success.succeeded();
-                        let report =
-                            EpisodeReport { actor, transitions, intentions, segment_main_returns, returns, success };
+                        let seen = flips(&outcome.steps);
+                        let count = |kind: FlipKind| seen.iter().filter(|f| f.kind == kind).count();
+                        let flips = [count(FlipKind::Drop), count(FlipKind::Poke)];
+                        let report = EpisodeReport {
+                            actor,
+                            transitions,
+                            intentions,
+                            segment_main_returns,
+                            returns,
+                            success,
+                            flips,
+                        };
                         let _ = sink.send(Ok(report));
                     },
                     |_, _| {},
@@ -510,6 +528,7 @@ fn learn(
             intentions: report.intentions,
             returns: report.returns,
             success: report.success,
+            flips: report.flips,
             updates: agent.updates(),
             replay: agent.replay().len(),
         };

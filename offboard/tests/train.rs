@@ -116,3 +116,26 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
     assert!(updates >= owed - 5.0 && updates <= 0.05 * steps + 1.0, "{updates} updates for {steps} steps");
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_another_runs_replay() {
+    let first = scratch("seeded");
+    let short = ["--episodes", "1", "--episode-ticks", "80", "--min-replay", "100000"];
+    let status = peg(&[&short[..], &["--seed-expert-episodes", "2"]].concat(), &first).status().unwrap();
+    assert!(status.success(), "{status}");
+    let seeded = ReplayLog::open(&first.join("replay.log")).unwrap().1.transitions;
+    // Two expert episodes, marked as deterministic behaviour, then the agent's own.
+    assert_eq!(seeded.len(), 3 * 80);
+    assert_eq!(seeded.iter().filter(|t| t.log_behaviour > 1e29).count(), 2 * 80);
+
+    let second = scratch("reloaded");
+    let status =
+        peg(&[&short[..], &["--reload-replay".as_ref(), first.to_str().unwrap()]].concat(), &second).status().unwrap();
+    assert!(status.success(), "{status}");
+    let reloaded = ReplayLog::open(&second.join("replay.log")).unwrap().1.transitions;
+    assert_eq!(reloaded.len(), seeded.len() + 80);
+    assert_eq!(reloaded[..seeded.len()], seeded[..], "the reloaded transitions are the first run's");
+    for dir in [first, second] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}

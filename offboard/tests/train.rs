@@ -129,8 +129,7 @@ fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_another_runs_replay()
     assert_eq!(seeded.iter().filter(|t| t.log_behaviour > 1e29).count(), 2 * 80);
 
     let second = scratch("reloaded");
-    let status =
-        peg(&[&short[..], &["--reload-replay".as_ref(), first.to_str().unwrap()]].concat(), &second).status().unwrap();
+    let status = peg(&[&short[..], &["--reload-replay", first.to_str().unwrap()]].concat(), &second).status().unwrap();
     assert!(status.success(), "{status}");
     let reloaded = ReplayLog::open(&second.join("replay.log")).unwrap().1.transitions;
     assert_eq!(reloaded.len(), seeded.len() + 80);

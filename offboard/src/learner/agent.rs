@@ -38,6 +38,7 @@ use crate::learner::nets::{
     Cpu, CriticNetConfig, MixturePolicy, MultiHeadCritic, PolicyNetConfig, PolicyOutput, Train, interpolate,
 };
 use crate::learner::replay::{Replay, SegmentBatch, Transition};
+use crate::learner::replay_log::crc32;
 use crate::learner::retrace::{Segment, retrace, trace_coefficient};
 
 /// Everything that shapes the learner; the defaults are the paper's SAC-X + RHPO.
@@ -440,8 +441,7 @@ impl Agent {
 
     /// An action from the online policy (see [`PolicySnapshot::act`]).
     pub fn act(&mut self, observation: &[f32], task: usize, mode: ActMode) -> Result<Acted, Error> {
-        let snapshot = PolicySnapshot { policy: self.policy.valid(), dims: self.dims, updates: self.updates };
-        snapshot.act(observation, task, mode, &mut self.rng)
+        self.snapshot().act(observation, task, mode, &mut self.rng)
     }
 
     /// Stores a transition; rejects one of the wrong shape or with non-finite values.
@@ -742,8 +742,4 @@ impl Agent {
         agent.rng = SmallRng::seed_from_u64(c.seed ^ c.updates);
         Ok(agent)
     }
-}
-
-fn crc32(bytes: &[u8]) -> u32 {
-    crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(bytes)
 }

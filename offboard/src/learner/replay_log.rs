@@ -39,7 +39,8 @@ pub struct Recovered {
     pub discarded_bytes: u64,
 }
 
-fn crc32(bytes: &[u8]) -> u32 {
+/// CRC-32 (ISO-HDLC) of `bytes`: the checksum of the learner's files (this log, checkpoints).
+pub(crate) fn crc32(bytes: &[u8]) -> u32 {
     crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(bytes)
 }
 

@@ -181,7 +181,9 @@ pub fn write(dir: &Path, records: &[EpisodeRecord], summary: &Summary) -> Result
     write_atomic(&dir.join("summary.json"), json.as_bytes())
 }
 
-/// Writes a file so that readers see either the old or the new contents, never a mix.
+/// Writes a file so that readers see either the old or the new contents, never a mix,
+/// and so that the new contents survive a power cut once this returns: the file is synced
+/// before the rename, and its directory after it (the rename lives in the directory).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     use std::io::Write;
     let tmp = path.with_extension("tmp");
@@ -189,5 +191,34 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     f.write_all(bytes)?;
     f.sync_all()?;
     std::fs::rename(&tmp, path)?;
+    let dir = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    std::fs::File::open(dir)?.sync_all()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn write_atomic_replaces_the_file_and_leaves_no_temporary() {
+        let dir = std::env::temp_dir().join(format!("peg-write-atomic-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("state.json");
+        write_atomic(&path, b"old").unwrap();
+        write_atomic(&path, b"new contents").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"new contents");
+        let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("state.json")]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn write_atomic_into_a_missing_directory_is_an_io_error() {
+        let path = std::env::temp_dir().join(format!("peg-no-such-dir-{}", std::process::id())).join("a.json");
+        assert!(matches!(write_atomic(&path, b"x"), Err(Error::Io(_))));
+    }
 }

@@ -180,7 +180,8 @@ impl ControllerConfig {
             return Err(Error::Config("ik.limit_approach and ik.velocity_scale must be at most 1".into()));
         }
         let w = &self.ik.workspace;
-        if (0..3).any(|i| !(w.min[i] < w.max[i])) {
+        // Written so that a NaN bound fails too.
+        if (0..3).any(|i| w.min[i].partial_cmp(&w.max[i]) != Some(core::cmp::Ordering::Less)) {
             return Err(Error::Config("ik.workspace.min must be below ik.workspace.max on every axis".into()));
         }
         if self.episode_ticks == 0 || self.safety.watchdog_ticks == 0 || self.safety.stale_ticks == 0 {
@@ -196,5 +197,25 @@ impl ControllerConfig {
     pub fn digest(&self) -> u64 {
         let text = toml::to_string(self).unwrap_or_default();
         text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_defaults_validate() {
+        assert!(ControllerConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn an_empty_or_nan_workspace_axis_is_refused() {
+        for (min, max) in [(0.5, 0.5), (0.6, 0.5), (f64::NAN, 0.5), (0.3, f64::NAN)] {
+            let mut config = ControllerConfig::default();
+            config.ik.workspace.min[1] = min;
+            config.ik.workspace.max[1] = max;
+            assert!(matches!(config.validate(), Err(Error::Config(_))), "min {min} max {max}");
+        }
     }
 }

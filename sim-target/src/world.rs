@@ -117,20 +117,21 @@ pub(crate) struct Bodies {
 
 fn integration_parameters(config: &CellConfig) -> IntegrationParameters {
     let p = &config.physics;
-    let mut ip = IntegrationParameters::default();
-    ip.dt = p.dt as f32;
-    ip.length_unit = MM as f32;
-    ip.num_solver_iterations = p.solver_iterations as usize;
-    ip.contact_softness = SpringCoefficients::new(p.contact_frequency as f32, 10.0);
-    ip.static_contact_softness = SpringCoefficients::new(p.static_contact_frequency as f32, 10.0);
-    ip.normalized_prediction_distance = p.prediction_distance as f32;
-    // Stale recycled contacts give phantom kN forces during insertion (DESIGN §7).
-    ip.contact_recycling = false;
-    // Friction in both passes: otherwise a held peg creeps out of the grasp (~0.2 mm/s).
-    ip.friction_in_bias_pass = true;
-    // Per-point friction: the simplified model lets a held peg pitch about the pads' axis.
-    ip.friction_model = FrictionModel::Coulomb;
-    ip
+    IntegrationParameters {
+        dt: p.dt as f32,
+        length_unit: MM as f32,
+        num_solver_iterations: p.solver_iterations as usize,
+        contact_softness: SpringCoefficients::new(p.contact_frequency as f32, 10.0),
+        static_contact_softness: SpringCoefficients::new(p.static_contact_frequency as f32, 10.0),
+        normalized_prediction_distance: p.prediction_distance as f32,
+        // Stale recycled contacts give phantom kN forces during insertion (DESIGN §7).
+        contact_recycling: false,
+        // Friction in both passes: otherwise a held peg creeps out of the grasp (~0.2 mm/s).
+        friction_in_bias_pass: true,
+        // Per-point friction: the simplified model lets a held peg pitch about the pads' axis.
+        friction_model: FrictionModel::Coulomb,
+        ..IntegrationParameters::default()
+    }
 }
 
 fn primitive_collider(pose: &Isometry3<f64>, primitive: Primitive) -> ColliderBuilder {

@@ -21,7 +21,7 @@ use protocol::bus::CanBus;
 use protocol::can::RawFrame;
 use protocol::link::{Action, EpisodeStart, ObservationMsg, OrientationRequest};
 use rt_controller::link::{TcpControllerEnd, TcpLearnerEnd};
-use rt_controller::runner::{Runner, RunnerConfig, TickReport, TimingReport, request_realtime};
+use rt_controller::runner::{Percentiles, Runner, RunnerConfig, TickReport, request_realtime};
 use rt_controller::{Controller, ControllerConfig, RobotModel};
 use serde::{Deserialize, Serialize};
 use sim_target::nodes::{CellNodes, RealtimeStats};
@@ -195,12 +195,12 @@ pub struct ControllerSummary {
     pub ticks: u64,
     /// Ticks whose work overran the next deadline.
     pub overruns: u64,
-    /// Wake-up lateness, µs: median.
-    pub lateness_p50_us: u32,
-    /// Wake-up lateness, µs: 99th percentile.
-    pub lateness_p99_us: u32,
-    /// Wake-up lateness, µs: largest.
-    pub lateness_max_us: u32,
+    /// How late the loop woke after each deadline, µs.
+    pub lateness_us: Percentiles,
+    /// How long after its deadline each tick's work ended, µs.
+    pub completion_us: Percentiles,
+    /// The bus tick whose work ended latest.
+    pub slowest_bus_tick: u32,
     /// Episodes abandoned because their learner vanished.
     pub learners_lost: u32,
     /// SCHED_FIFO and mlockall, as granted.
@@ -287,19 +287,13 @@ pub fn run_controller(spec: &BusSpec, options: &ControllerOptions) -> Result<Con
     }
     tick_log.flush()?;
     bus.into_inner().finish()?;
-    let timing = runner.map(|r| r.timing_report()).unwrap_or(TimingReport {
-        ticks: 0,
-        overruns: 0,
-        lateness_p50_us: 0,
-        lateness_p99_us: 0,
-        lateness_max_us: 0,
-    });
+    let timing = runner.map(|r| r.timing_report()).unwrap_or_default();
     Ok(ControllerSummary {
         ticks: timing.ticks,
         overruns: timing.overruns,
-        lateness_p50_us: timing.lateness_p50_us,
-        lateness_p99_us: timing.lateness_p99_us,
-        lateness_max_us: timing.lateness_max_us,
+        lateness_us: timing.lateness_us,
+        completion_us: timing.completion_us,
+        slowest_bus_tick: timing.slowest_bus_tick,
         learners_lost,
         realtime,
     })

@@ -457,14 +457,25 @@ fn end_reported(run: &CaseRun, report: &PolicyReport) -> Result<String, String> 
     Ok(logged)
 }
 
-/// The arm moved before tick `i` and holds from `i` (or `i + 1`) on: zero velocity, a hold reason.
+/// Ticks before a fault in which the arm must have moved for "it held" to mean anything. More
+/// than one: the tick just before may itself have held for the emulated bus's timing (answers
+/// after the state window), which is not the fault under test.
+const MOVING_BEFORE: usize = 3;
+
+/// The arm moved in the [`MOVING_BEFORE`] ticks before tick `i` and holds from `i` (or `i + 1`)
+/// on: zero velocity, a hold reason.
 fn holds_from(ticks: &[TickRecord], i: usize) -> Result<usize, String> {
-    ensure(i > 0 && ticks[i - 1].max_joint_speed > 0.0, || format!("the arm was not moving before tick {i}"))?;
+    ensure(moving_before(ticks, i), || format!("the arm was not moving before tick {i}"))?;
     let first = (i..ticks.len().min(i + 2))
         .find(|&k| ticks[k].hold.is_some())
         .ok_or_else(|| format!("no hold within one tick of the fault (tick {i}): {:?}", &ticks[i..]))?;
     ensure(ticks[first..].iter().all(|t| t.max_joint_speed == 0.0), || "moved again after holding".into())?;
     Ok(first - i)
+}
+
+/// Whether the arm moved in one of the [`MOVING_BEFORE`] ticks before `ticks[i]`.
+fn moving_before(ticks: &[TickRecord], i: usize) -> bool {
+    ticks[i.saturating_sub(MOVING_BEFORE)..i].iter().any(|t| t.max_joint_speed > 0.0)
 }
 
 fn check_stale_stop(run: &CaseRun) -> Result<String, String> {
@@ -586,15 +597,24 @@ fn check_watchdog(run: &CaseRun) -> Result<String, String> {
     let ticks = episode_ticks(run);
     let first_late = at_episode_tick(ticks, LATE_FROM)?;
     let lag = holds_from(ticks, first_late)?;
-    ensure(ticks[first_late + lag].hold.as_deref() == Some("MissingAction"), || {
-        format!("held for {:?}, not a missing action", ticks[first_late + lag].hold)
-    })?;
+    // A tick whose state frames missed the window holds for the bus before its action is looked
+    // at, so it neither shows nor counts a missing action; every other tick held for the action.
+    let bus_late =
+        |t: &TickRecord| t.hold.as_deref() == Some("BusIncomplete") && t.state_frames_delivered < STATE_FRAMES_PER_TICK;
+    let (_end_tick, held) = ticks[first_late + lag..].split_last().ok_or("the episode has no end tick")?;
+    let bus_held = held.iter().filter(|t| bus_late(t)).count();
+    if let Some(t) = held.iter().find(|t| !bus_late(t) && t.hold.as_deref() != Some("MissingAction")) {
+        return Err(format!("tick {} held for {:?}, not a missing action", t.bus_tick, t.hold));
+    }
     let end = end_reported(run, report)?;
     ensure(end == "watchdog", || format!("ended with {end}, not the watchdog"))?;
     let k = ControllerConfig::default().safety.watchdog_ticks as usize;
-    let after = ticks.len() - first_late;
+    let after = ticks.len() - first_late - bus_held;
     ensure(after <= k + 1, || format!("the watchdog fired {after} ticks after the first late action (K = {k})"))?;
-    Ok(format!("held {lag} tick(s) after the first late action, watchdog after {after} ticks (K = {k}), reported"))
+    Ok(format!(
+        "held {lag} tick(s) after the first late action, watchdog after {after} ticks (K = {k}; \
+         {bus_held} ticks held for the bus not counted), reported"
+    ))
 }
 
 fn check_some_late(run: &CaseRun) -> Result<String, String> {
@@ -626,9 +646,7 @@ fn check_learner_dies(run: &CaseRun) -> Result<String, String> {
     })?;
     let at = record.episode_tick.unwrap_or(0);
     ensure(at <= LATE_FROM + 1, || format!("noticed at episode tick {at}, the learner died at {LATE_FROM}"))?;
-    ensure(lost > 0 && run.ticks[lost - 1].max_joint_speed > 0.0, || {
-        "the arm was not moving when the learner died".into()
-    })?;
+    ensure(moving_before(&run.ticks, lost), || "the arm was not moving when the learner died".into())?;
     let second = only_episode(run, 1)?;
     ensure(second.success, || format!("the next learner's episode failed: {second:?}"))?;
     ensure(run.summary.learners_lost == 1, || format!("{} learners counted lost", run.summary.learners_lost))?;
@@ -668,8 +686,16 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
     let load = if span_us > 0 { bits / (span_us as f64 * 1e-6) / BIT_RATE } else { 0.0 };
     let ticks: Vec<String> = reports.iter().map(|r| r.end_tick.to_string()).collect();
     let s = &run.summary;
+    let slowest = run.ticks.iter().find(|t| t.bus_tick == s.slowest_bus_tick);
+    let slowest = match slowest {
+        Some(t) => {
+            format!("bus tick {} (episode tick {:?}, hold {:?}, end {:?})", t.bus_tick, t.episode_tick, t.hold, t.end)
+        }
+        None => format!("bus tick {}", s.slowest_bus_tick),
+    };
     let figures = format!(
         "{}/{} succeeded (ticks {}), {} missed deadlines in {} ticks, wake-up lateness p50 {} / p99 {} / max {} µs, \
+         work done p50 {} / p99 {} / max {} µs after the deadline (slowest: {slowest}), \
          bus load {:.1} % of 1 Mbit/s ({} frames in {:.1} s), candump: controller sent {} / robot side got {}, \
          robot side sent {} / controller got {}",
         reports.iter().filter(|r| r.success).count(),
@@ -677,9 +703,12 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
         ticks.join(", "),
         s.overruns,
         s.ticks,
-        s.lateness_p50_us,
-        s.lateness_p99_us,
-        s.lateness_max_us,
+        s.lateness_us.p50,
+        s.lateness_us.p99,
+        s.lateness_us.max,
+        s.completion_us.p50,
+        s.completion_us.p99,
+        s.completion_us.max,
         load * 100.0,
         run.controller_log.len(),
         span_us as f64 * 1e-6,

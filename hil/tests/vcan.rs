@@ -39,6 +39,26 @@ fn native(out: &Path) -> Vec<CaseResult> {
         .collect()
 }
 
+/// `HIL_ACCEL=kvm|tcg` pins the VM's accelerator (CI machines may lack a working KVM; this
+/// reproduces them); unset, KVM is tried first.
+fn accel_from_env() -> hil::vm::Accel {
+    match std::env::var("HIL_ACCEL").as_deref() {
+        Ok("kvm") => hil::vm::Accel::Kvm,
+        Ok("tcg") => hil::vm::Accel::Tcg,
+        Ok(other) if !other.is_empty() => panic!("HIL_ACCEL={other:?}: expected kvm or tcg"),
+        _ => hil::vm::Accel::Auto,
+    }
+}
+
+/// Lists every verdict, then fails naming the cases that failed.
+fn assert_no_failed_case(cases: &[CaseResult]) {
+    for case in cases {
+        eprintln!("{:<18} {} {}", case.name, if case.passed { "PASS" } else { "FAIL" }, case.detail);
+    }
+    let failed: Vec<_> = cases.iter().filter(|c| !c.passed).collect();
+    assert!(failed.is_empty(), "failed: {failed:#?}");
+}
+
 /// The lockstep successes of the seeds the suite's episodes case runs (1000, 1001, 1002).
 fn lockstep_successes() -> Vec<bool> {
     let config = RigConfig::default();
@@ -72,20 +92,17 @@ fn hil_suite_passes_over_vcan() {
         let options = hil::vm::VmOptions {
             bin_dir: bin_dir(),
             work: work.clone(),
-            accel: hil::vm::Accel::Auto,
+            accel: accel_from_env(),
             timeout: Duration::from_secs(480),
             only: std::env::var("HIL_ONLY").ok(),
         };
         let report = hil::vm::run(&options).unwrap_or_else(|e| panic!("the VM runner failed: {e}"));
         eprintln!("booted with {} in {:.1} s; suite exit {:?}", report.accel, report.boot_seconds, report.exit_code);
+        assert_no_failed_case(&report.cases);
         assert_eq!(report.exit_code, Some(0), "hil-suite failed in the guest: {:?}", report.summary);
         report.cases
     };
-    for case in &cases {
-        eprintln!("{:<18} {} {}", case.name, if case.passed { "PASS" } else { "FAIL" }, case.detail);
-    }
-    let failed: Vec<_> = cases.iter().filter(|c| !c.passed).collect();
-    assert!(failed.is_empty(), "failed: {failed:#?}");
+    assert_no_failed_case(&cases);
     assert_eq!(cases.len(), CASES, "every case ran");
     // The episodes that succeeded over the bus in real time succeed in lockstep too.
     assert_eq!(lockstep_successes(), vec![true; 3]);

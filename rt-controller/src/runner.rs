@@ -35,7 +35,7 @@ pub struct RunnerConfig {
     pub state_window: Duration,
     /// Real time: how long after SYNC the learner's action may arrive.
     pub action_deadline: Duration,
-    /// Real time: how many ticks of wake-up lateness to keep for the percentiles.
+    /// Real time: how many ticks of wake-up lateness and completion to keep for the percentiles.
     pub lateness_samples: usize,
 }
 
@@ -105,13 +105,17 @@ pub struct Runner<L: ControllerEnd> {
     stale_this_tick: u32,
     stop: bool,
     stats: RunnerStats,
-    lateness_us: Vec<u32>,
+    lateness: LatencySamples,
+    completion: LatencySamples,
+    /// The bus tick whose work ended latest after its deadline, and how late (ns).
+    slowest: (u32, u64),
 }
 
 impl<L: ControllerEnd> Runner<L> {
     /// A runner around a controller and the controller's end of the learner link.
     pub fn new(controller: Controller, link: L, config: RunnerConfig) -> Self {
-        let lateness_us = Vec::with_capacity(config.lateness_samples);
+        let lateness = LatencySamples::with_capacity(config.lateness_samples);
+        let completion = LatencySamples::with_capacity(config.lateness_samples);
         Self {
             controller,
             link,
@@ -126,7 +130,9 @@ impl<L: ControllerEnd> Runner<L> {
             stale_this_tick: 0,
             stop: false,
             stats: RunnerStats::default(),
-            lateness_us,
+            lateness,
+            completion,
+            slowest: (0, 0),
         }
     }
 
@@ -389,11 +395,12 @@ impl<L: ControllerEnd> Runner<L> {
     ) -> Result<TimingReport, Error> {
         let period_ns = period.as_nanos() as u64;
         let mut deadline = clock::now_ns() + period_ns;
-        self.lateness_us.clear();
+        self.lateness.clear();
+        self.completion.clear();
+        self.slowest = (0, 0);
         loop {
             clock::sleep_until_ns(deadline);
-            let late = clock::now_ns().saturating_sub(deadline);
-            self.record_lateness(late);
+            self.lateness.record(clock::now_ns().saturating_sub(deadline));
             self.begin_tick(bus)?;
             let state_by = deadline + self.config.state_window.as_nanos() as u64;
             loop {
@@ -407,7 +414,12 @@ impl<L: ControllerEnd> Runner<L> {
             let action_by = deadline + self.config.action_deadline.as_nanos() as u64;
             self.wait_for_action(Duration::from_nanos(action_by.saturating_sub(clock::now_ns())))?;
             let report = self.finish_tick(bus)?;
-            if clock::now_ns() > deadline + period_ns {
+            let done = clock::now_ns().saturating_sub(deadline);
+            self.completion.record(done);
+            if done > self.slowest.1 {
+                self.slowest = (report.bus_tick, done);
+            }
+            if done > period_ns {
                 self.stats.overruns += 1;
             }
             if !keep_going(&report) {
@@ -418,45 +430,81 @@ impl<L: ControllerEnd> Runner<L> {
         Ok(self.timing_report())
     }
 
-    fn record_lateness(&mut self, late_ns: u64) {
-        let us = (late_ns / 1000).min(u64::from(u32::MAX)) as u32;
-        if self.lateness_us.len() < self.lateness_us.capacity() {
-            self.lateness_us.push(us);
-        } else if let Some(slot) =
-            self.lateness_us.get_mut((self.stats.ticks as usize) % self.config.lateness_samples.max(1))
-        {
-            *slot = us;
-        }
-    }
-
-    /// Wake-up lateness percentiles and overruns of the real-time loop so far.
+    /// Wake-up lateness and completion percentiles and overruns of the real-time loop so far.
     pub fn timing_report(&self) -> TimingReport {
-        let mut sorted = self.lateness_us.clone();
-        sorted.sort_unstable();
-        let pick = |q: f64| sorted.get(((sorted.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0);
         TimingReport {
             ticks: self.stats.ticks,
             overruns: self.stats.overruns,
-            lateness_p50_us: pick(0.5),
-            lateness_p99_us: pick(0.99),
-            lateness_max_us: sorted.last().copied().unwrap_or(0),
+            lateness_us: self.lateness.summary(),
+            completion_us: self.completion.summary(),
+            slowest_bus_tick: self.slowest.0,
         }
     }
 }
 
+/// Durations of the last ticks in µs, in storage reserved up front so that recording one
+/// inside the loop never allocates; once full, the oldest is overwritten.
+#[derive(Debug, Clone)]
+struct LatencySamples {
+    samples: Vec<u32>,
+    /// Where the next sample goes once full.
+    next: usize,
+}
+
+impl LatencySamples {
+    fn with_capacity(capacity: usize) -> Self {
+        Self { samples: Vec::with_capacity(capacity.max(1)), next: 0 }
+    }
+
+    fn clear(&mut self) {
+        self.samples.clear();
+        self.next = 0;
+    }
+
+    fn record(&mut self, ns: u64) {
+        let us = (ns / 1000).min(u64::from(u32::MAX)) as u32;
+        if self.samples.len() < self.samples.capacity() {
+            self.samples.push(us);
+        } else {
+            self.samples[self.next] = us;
+            self.next = (self.next + 1) % self.samples.len();
+        }
+    }
+
+    /// Median, 99th percentile and largest (outside the loop: this sorts a copy).
+    fn summary(&self) -> Percentiles {
+        let mut sorted = self.samples.clone();
+        sorted.sort_unstable();
+        let pick = |q: f64| sorted.get(((sorted.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0);
+        Percentiles { p50: pick(0.5), p99: pick(0.99), max: sorted.last().copied().unwrap_or(0) }
+    }
+}
+
+/// Median, 99th percentile and largest of a real-time duration, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: u32,
+    /// 99th percentile.
+    pub p99: u32,
+    /// Largest.
+    pub max: u32,
+}
+
 /// Timing of a real-time run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct TimingReport {
     /// Ticks run.
     pub ticks: u64,
-    /// Ticks whose work overran the next deadline.
+    /// Ticks whose work ended after the next tick's deadline.
     pub overruns: u64,
-    /// Median wake-up lateness, µs.
-    pub lateness_p50_us: u32,
-    /// 99th-percentile wake-up lateness, µs.
-    pub lateness_p99_us: u32,
-    /// Largest wake-up lateness, µs.
-    pub lateness_max_us: u32,
+    /// How late the loop woke after each deadline, µs.
+    pub lateness_us: Percentiles,
+    /// How long after its deadline each tick's work ended, µs: the margin to the period is what
+    /// a stall may take before it becomes an overrun.
+    pub completion_us: Percentiles,
+    /// The bus tick whose work ended latest (the one `completion_us.max` is of).
+    pub slowest_bus_tick: u32,
 }
 
 /// What the operating system granted for real-time operation.
@@ -518,5 +566,28 @@ pub mod clock {
         while unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) }
             == libc::EINTR
         {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latency_samples_keep_the_newest_and_summarise_them() {
+        let mut samples = LatencySamples::with_capacity(4);
+        for ms in [9, 1, 2, 3] {
+            samples.record(ms * 1_000_000);
+        }
+        assert_eq!(samples.summary(), Percentiles { p50: 3000, p99: 9000, max: 9000 });
+        // Full: the oldest (9 ms) goes first.
+        samples.record(4_000_000);
+        assert_eq!(samples.summary(), Percentiles { p50: 3000, p99: 4000, max: 4000 });
+        let capacity = samples.samples.capacity();
+        samples.record(u64::MAX);
+        assert_eq!(samples.summary().max, u32::MAX, "saturates instead of wrapping");
+        assert_eq!(samples.samples.capacity(), capacity, "recording never grows the storage");
+        samples.clear();
+        assert_eq!(samples.summary(), Percentiles::default());
     }
 }

@@ -274,8 +274,16 @@ fn run(args: RunArgs) -> Result<(), Error> {
     println!("{}", summary.table());
     if let Some(t) = timing {
         println!(
-            "  real time: {} ticks, {} overruns, wake-up lateness p50 {} µs, p99 {} µs, max {} µs",
-            t.ticks, t.overruns, t.lateness_p50_us, t.lateness_p99_us, t.lateness_max_us
+            "  real time: {} ticks, {} overruns; after the deadline, woke p50 {} / p99 {} / max {} µs, \
+             done p50 {} / p99 {} / max {} µs",
+            t.ticks,
+            t.overruns,
+            t.lateness_us.p50,
+            t.lateness_us.p99,
+            t.lateness_us.max,
+            t.completion_us.p50,
+            t.completion_us.p99,
+            t.completion_us.max
         );
     }
     println!("wrote {}", args.out.join("summary.json").display());

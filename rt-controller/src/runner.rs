@@ -386,13 +386,15 @@ impl<L: ControllerEnd> Runner<L> {
 
     /// Runs ticks at `period` on the wall clock until `keep_going` says stop. Each tick: wake at
     /// its absolute deadline, SYNC, wait for the state frames (at most the state window), observe,
-    /// wait for the action (at most the action deadline), tick, command.
+    /// wait for the action (at most the action deadline), tick, command. The control path is warmed
+    /// up (see [`Controller::warm_up`]) before the first deadline.
     pub fn run_realtime<B: CanBus>(
         &mut self,
         bus: &mut B,
         period: Duration,
         mut keep_going: impl FnMut(&TickReport) -> bool,
     ) -> Result<TimingReport, Error> {
+        self.controller.warm_up();
         let period_ns = period.as_nanos() as u64;
         let mut deadline = clock::now_ns() + period_ns;
         self.lateness.clear();

@@ -216,10 +216,18 @@ fn same_inputs_give_bit_identical_outputs() {
         inputs.push(input);
         outputs.push(out);
     }
-    for _ in 0..2 {
+    // Replayed twice; the second time warmed up before the episode and again mid-episode, which
+    // must change nothing.
+    for warmed in [false, true] {
         let mut replay = common::controller(ControllerConfig::default());
+        if warmed {
+            replay.warm_up();
+        }
         replay.start_episode(1);
         for (k, (input, expected)) in inputs.iter().zip(&outputs).enumerate() {
+            if warmed && k == 100 {
+                replay.warm_up();
+            }
             let obs = replay.observe(&input.bus).unwrap();
             assert_eq!(obs.tag.tick as usize, k);
             let out = replay.tick(input);

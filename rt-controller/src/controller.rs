@@ -184,11 +184,11 @@ impl Controller {
     /// Runs the control path (kinematics, observation, action, twist, QP, output check) once on
     /// a made-up tick at the rest posture, then puts back every piece of state it touched. The
     /// first run of that path pays for cold caches and first touches of memory (and, under
-    /// software emulation, for translating the code: about 15 ms there); a real-time loop calls
+    /// software emulation, for translating the code: about 18 ms there); a real-time loop calls
     /// this before its first deadline so that no tick pays it. The solver keeps nothing from one
     /// solve to the next, so what follows is exactly as without it.
     pub fn warm_up(&mut self) {
-        let saved = (self.phase, self.counters, self.reference, self.last_command, self.safety.clone());
+        let saved = (self.counters, self.reference, self.last_command, self.safety.clone());
         let q = Joints::from(self.config.ik.rest_posture);
         let mut bus = BusSnapshot::default();
         for (reading, &position) in bus.joints.iter_mut().zip(q.iter()) {
@@ -201,7 +201,7 @@ impl Controller {
             protocol::link::Action { linear_velocity: [0.01, 0.0, -0.01], yaw_rate: 0.1, finger_velocity: 0.1 };
         let input = TickInput { bus, action: Some(ActionMsg { tag, action }), stale_actions: 0, stop: false };
         let _ = self.act(&input, tag, &q, &kin);
-        (self.phase, self.counters, self.reference, self.last_command, self.safety) = saved;
+        (self.counters, self.reference, self.last_command, self.safety) = saved;
     }
 
     /// This tick's observation of `bus`, while an episode runs.

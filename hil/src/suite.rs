@@ -29,6 +29,12 @@ pub const STATE_FRAMES_PER_TICK: usize = 2 * protocol::can::JointIndex::COUNT + 
 /// software emulation the guest's wake-up alone is up to ~9 ms late, so the default 10 ms left
 /// ticks without their answers now and then, and three in a row are a stale-node stop.
 pub const BRIDGED_STATE_WINDOW_MS: u64 = 25;
+/// The action deadline (ms after the tick's deadline) when the robot sits behind the bridge.
+/// Under software emulation the whole guest now and then stalls for 20–30 ms; with the default
+/// 40 ms, a stall after a late action ran the tick past the 50 ms period (a missed deadline,
+/// seen once in about a dozen suites). 30 ms leaves the tick 20 ms; the policy's answers come by
+/// about 20 ms (p99), and one that comes later holds that tick, as a late action should.
+pub const BRIDGED_ACTION_DEADLINE_MS: u64 = 30;
 /// Bit rate the bus load is quoted against (the Sawyer's CAN runs at 1 Mbit/s).
 pub const BIT_RATE: f64 = 1e6;
 
@@ -378,8 +384,14 @@ fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
             ];
             // The robot's answers cross the guest's network and the host and back: give them
             // 25 ms instead of 10 before the tick counts them missing.
-            let bus =
-                vec!["--iface".into(), iface.clone(), "--state-window-ms".into(), BRIDGED_STATE_WINDOW_MS.to_string()];
+            let bus = vec![
+                "--iface".into(),
+                iface.clone(),
+                "--state-window-ms".into(),
+                BRIDGED_STATE_WINDOW_MS.to_string(),
+                "--action-deadline-ms".into(),
+                BRIDGED_ACTION_DEADLINE_MS.to_string(),
+            ];
             (Process::spawn(bins, "hil-bridge", &args, &dir.join("bridge.err"))?, bus)
         }
         Topology::Udp => {

@@ -3,11 +3,13 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::time::Duration;
 
 use clap::Parser;
 use hil::faults::FaultPlan;
 use hil::processes::ControllerOptions;
 use protocol::can::Node;
+use rt_controller::ControllerConfig;
 use rt_controller::runner::RunnerConfig;
 
 /// The real-time controller on a CAN bus; exits after serving its learners.
@@ -31,6 +33,10 @@ struct Cli {
     /// How long after SYNC the nodes' state may take, ms.
     #[arg(long, default_value_t = 10)]
     state_window_ms: u64,
+    /// How long after SYNC the learner's action may take, ms: more than the state window, and
+    /// short enough of the 50 ms period to leave the tick its work.
+    #[arg(long, default_value_t = 40)]
+    action_deadline_ms: u64,
     /// Fault: drop each received frame with this probability.
     #[arg(long, default_value_t = 0.0)]
     drop: f64,
@@ -73,6 +79,22 @@ fn probability(name: &str, p: f64) -> Result<f64, hil::Error> {
     }
 }
 
+/// The runner's timing from the two windows, which must fall in order within the tick.
+fn runner_config(state_window_ms: u64, action_deadline_ms: u64) -> Result<RunnerConfig, hil::Error> {
+    let period_ms = ControllerConfig::default().tick_period * 1e3;
+    if state_window_ms >= action_deadline_ms || action_deadline_ms as f64 >= period_ms {
+        return Err(hil::Error::Process(format!(
+            "need --state-window-ms ({state_window_ms}) < --action-deadline-ms ({action_deadline_ms}) < the \
+             {period_ms} ms period"
+        )));
+    }
+    Ok(RunnerConfig {
+        state_window: Duration::from_millis(state_window_ms),
+        action_deadline: Duration::from_millis(action_deadline_ms),
+        ..RunnerConfig::default()
+    })
+}
+
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = (|| {
@@ -93,10 +115,7 @@ fn main() -> std::process::ExitCode {
             fault_seed: cli.fault_seed,
             tick_log: cli.tick_log.clone(),
             candump: cli.candump.clone(),
-            runner: RunnerConfig {
-                state_window: std::time::Duration::from_millis(cli.state_window_ms),
-                ..RunnerConfig::default()
-            },
+            runner: runner_config(cli.state_window_ms, cli.action_deadline_ms)?,
         };
         let summary = hil::processes::run_controller(&cli.bus.spec(), &options)?;
         println!("summary {}", serde_json::to_string(&summary).map_err(std::io::Error::from)?);

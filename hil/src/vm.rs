@@ -283,16 +283,6 @@ pub fn build_initramfs(options: &VmOptions, kernel: &Kernel, robot_port: u16) ->
     Ok(path)
 }
 
-/// Whether qemu may lock all its memory: as root, or with no limit on locked memory.
-fn may_lock_memory() -> bool {
-    let mut limit = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
-    // Safety: geteuid(2) and getrlimit(2) only write the struct passed.
-    unsafe {
-        libc::geteuid() == 0
-            || (libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut limit) == 0 && limit.rlim_cur == libc::RLIM_INFINITY)
-    }
-}
-
 fn kvm_usable() -> bool {
     std::fs::OpenOptions::new().read(true).write(true).open("/dev/kvm").is_ok()
 }
@@ -311,12 +301,6 @@ impl Guest {
             command.args(["-accel", "kvm", "-cpu", "host"]);
         } else {
             command.args(["-accel", "tcg,thread=multi", "-cpu", "max"]);
-        }
-        if may_lock_memory() {
-            // Locked, qemu's code and the guest's RAM cannot be paged out under it: these
-            // machines page cold memory out (DAMON), and faulting it back in stalled the whole
-            // guest for up to 70 ms, long enough to miss a 50 ms deadline.
-            command.args(["-overcommit", "mem-lock=on"]);
         }
         command
             .args(["-smp", "2", "-m", "1024", "-display", "none", "-monitor", "none", "-serial", "stdio"])

@@ -69,6 +69,9 @@ pub struct SuiteOptions {
     pub out: PathBuf,
     /// Run only the cases whose name contains this.
     pub only: Option<String>,
+    /// Under software emulation (the VM runner's TCG guest, `HIL_EMULATED` set): the guest is no
+    /// real-time platform, so missed deadlines are reported but not held against the controller.
+    pub emulated: bool,
 }
 
 /// One case's verdict.
@@ -118,6 +121,7 @@ impl Learner {
 
 /// What a case ran and recorded.
 struct CaseRun {
+    emulated: bool,
     learners: Vec<Vec<PolicyReport>>,
     ticks: Vec<TickRecord>,
     summary: ControllerSummary,
@@ -431,7 +435,14 @@ fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
         .map(|l| serde_json::from_str(l).map_err(|e| Error::Process(format!("tick log: {e}"))))
         .collect::<Result<_, _>>()?;
     let read = |p: &Path| -> Result<Vec<LogLine>, Error> { read_log(BufReader::new(std::fs::File::open(p)?)) };
-    Ok(CaseRun { learners, ticks, summary, controller_log: read(&controller_log)?, robot_log: read(&robot_log)? })
+    Ok(CaseRun {
+        emulated: options.emulated,
+        learners,
+        ticks,
+        summary,
+        controller_log: read(&controller_log)?,
+        robot_log: read(&robot_log)?,
+    })
 }
 
 // ---- checks -------------------------------------------------------------------------------
@@ -706,7 +717,7 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
         None => format!("bus tick {}", s.slowest_bus_tick),
     };
     let figures = format!(
-        "{}/{} succeeded (ticks {}), {} missed deadlines in {} ticks, wake-up lateness p50 {} / p99 {} / max {} µs, \
+        "{}/{} succeeded (ticks {}), {} missed deadlines in {} ticks{}, wake-up lateness p50 {} / p99 {} / max {} µs, \
          work done p50 {} / p99 {} / max {} µs after the deadline (slowest: {slowest}), \
          bus load {:.1} % of 1 Mbit/s ({} frames in {:.1} s), candump: controller sent {} / robot side got {}, \
          robot side sent {} / controller got {}",
@@ -715,6 +726,7 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
         ticks.join(", "),
         s.overruns,
         s.ticks,
+        if run.emulated { " (software emulation: reported, not asserted)" } else { "" },
         s.lateness_us.p50,
         s.lateness_us.p99,
         s.lateness_us.max,
@@ -732,7 +744,9 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
     let verdict = (|| {
         ensure(reports.len() == 3, || "not 3 episodes".into())?;
         ensure(reports.iter().all(|r| r.success), || "not every episode succeeded".into())?;
-        ensure(run.summary.overruns == 0, || "deadlines were missed".into())?;
+        // Under software emulation the whole guest stalls now and then (20-70 ms seen on CI's
+        // machine, with the host idle), which no controller can keep a 50 ms deadline through.
+        ensure(run.emulated || run.summary.overruns == 0, || "deadlines were missed".into())?;
         ensure(!c_sent.is_empty() && !c_received.is_empty(), || "the controller's candump log is empty".into())?;
         // Each end's log holds the other's frames as one unbroken run: nothing lost, altered,
         // reordered or invented in between. (Either end may log a few frames the other was not

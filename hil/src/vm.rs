@@ -309,7 +309,11 @@ impl Guest {
             .arg(&kernel.image)
             .arg("-initrd")
             .arg(initramfs)
-            .args(["-append", "console=ttyS0 quiet panic=-1"])
+            // The kernel hands unknown `KEY=value` arguments to init as its environment.
+            .args([
+                "-append",
+                if kvm { "console=ttyS0 quiet panic=-1" } else { "console=ttyS0 quiet panic=-1 HIL_EMULATED=1" },
+            ])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());

@@ -42,7 +42,8 @@ fn main() -> std::process::ExitCode {
         };
         let exe = std::env::current_exe()?;
         let bin_dir = exe.parent().map(PathBuf::from).unwrap_or_default();
-        let options = SuiteOptions { topology, bin_dir, out: cli.out.clone(), only: cli.only.clone() };
+        let emulated = std::env::var_os("HIL_EMULATED").is_some();
+        let options = SuiteOptions { topology, bin_dir, out: cli.out.clone(), only: cli.only.clone(), emulated };
         Ok(hil::suite::run(&options).iter().all(|r| r.passed))
     })();
     match result {

@@ -1,6 +1,6 @@
 //! The HIL suite (`hil-suite`): every case starts the robot side, `hil-controller` and one or
 //! more `hil-policy` processes on the wall clock, then checks what the controller did against
-//! the reaction DESIGN §4 asks for. Each case prints one line,
+//! the reaction the controller's safety chain promises. Each case prints one line,
 //! `HIL-CASE <name> PASS|FAIL <detail>`, and the suite ends with `HIL-SUMMARY <passed>/<total>`.
 //!
 //! Faults between bus and controller start [`FAULT_TICK`] ticks into the episode, while the arm

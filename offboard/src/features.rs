@@ -16,7 +16,7 @@ pub const STACK: usize = 3;
 /// Width of the network's observation input.
 pub const STACKED: usize = FEATURES * STACK;
 
-/// Sawyer joint effort limits, N·m (URDF, `../shared/facts/sawyer_2f85.toml`).
+/// Sawyer joint effort limits, N·m (URDF, `robot/facts/sawyer_2f85.toml`).
 const EFFORT: [f32; 7] = [80.0, 80.0, 40.0, 40.0, 9.0, 9.0, 9.0];
 /// Scale of the wrist force, N.
 const FORCE_SCALE: f32 = 50.0;

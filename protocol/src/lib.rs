@@ -17,7 +17,7 @@
 //! | controller → learner | [`link::ControllerMsg::Rejected`] | why a handshake or request was refused | – |
 //! | learner → controller | [`link::LearnerMsg::StartEpisode`] | seed, requested tip orientation | episode, tick 0 |
 //! | controller → learner | [`link::ControllerMsg::EpisodeStarted`] | the same, once the cell is reset | episode, tick 0 |
-//! | controller → learner | [`link::ControllerMsg::Observation`] | the full observation of DESIGN §2 | episode, tick |
+//! | controller → learner | [`link::ControllerMsg::Observation`] | the full observation (the paper's real-robot table) | episode, tick |
 //! | learner → controller | [`link::LearnerMsg::Action`] | the 5-D action | episode, tick of the observation answered |
 //! | learner → controller | [`link::LearnerMsg::Stop`] | end the episode now | episode, tick |
 //! | controller → learner | [`link::ControllerMsg::EpisodeEnd`] | end reason and the episode's counters | episode, last tick |

@@ -177,7 +177,7 @@ impl Action {
     }
 }
 
-/// One tick's observation: the paper's real-robot observation table (DESIGN §2).
+/// One tick's observation: the paper's real-robot observation table.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, MaxSize)]
 pub struct Observation {
     /// Joint angles, rad.

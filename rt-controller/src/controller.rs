@@ -355,7 +355,7 @@ fn to_pose(iso: &Isometry3<f64>) -> Pose {
     }
 }
 
-/// The observation of DESIGN §2 from one bus snapshot.
+/// The observation (the paper's real-robot observation table) from one bus snapshot.
 fn observation(bus: &BusSnapshot, kin: &Kinematics, last_action: protocol::link::Action) -> Observation {
     let [w, x, y, z] = bus.peg.orientation;
     let [px, py, pz] = bus.peg.position;

@@ -22,7 +22,7 @@ pub struct CellConfig {
     pub peg: PegConfig,
 }
 
-/// Rapier's integration settings (DESIGN §7).
+/// Rapier's integration settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PhysicsConfig {

@@ -1,6 +1,6 @@
 //! Shapes of the cell's objects, in millimetres (the Rapier side of the boundary).
 //!
-//! The peg (DESIGN §2): a 20×20×80 mm cuboid handle and a 35 mm six-point star tip, coaxial, the
+//! The peg: a 20×20×80 mm cuboid handle and a 35 mm six-point star tip, coaxial, the
 //! tip along the peg's +x axis, with a 1 mm chamfer at its end. Peg frame origin: the handle's
 //! centre. A star point is aligned with the handle's ±y faces, so a peg lying on a ±z face has its
 //! star in the "right" orientation and one lying on a ±y face is 30° off.
@@ -173,7 +173,7 @@ mod tests {
 
     #[test]
     fn peg_weighs_about_45_g() {
-        // Handle 80×20×20 mm plus the star's 120 mm² over 35 mm, at 1250 kg/m³ (DESIGN §2).
+        // Handle 80×20×20 mm plus the star's 120 mm² over 35 mm, at 1250 kg/m³.
         let volume: f32 = peg_shapes().iter().map(|(_, s)| s.mass_properties(1.0).mass()).sum();
         let nominal = 80.0 * 20.0 * 20.0 + 120.0 * TIP_LENGTH;
         assert!(volume > nominal * 0.99 && volume < nominal * 1.02, "{volume} mm³ vs {nominal}");

@@ -1,6 +1,6 @@
 //! The Rapier physics cell that stands in for the robot: a Sawyer arm with an FT300 and a
 //! Robotiq 2F-85, a free peg with a star tip, a basket with sloped sides and a socket with a star
-//! hole (DESIGN §2). Public API in SI units and the world frame; millimetres only inside the
+//! hole. Public API in SI units and the world frame; millimetres only inside the
 //! physics world.
 //!
 //! - [`cell`]: reset, commands, stepping, state;

@@ -124,7 +124,7 @@ fn integration_parameters(config: &CellConfig) -> IntegrationParameters {
         contact_softness: SpringCoefficients::new(p.contact_frequency as f32, 10.0),
         static_contact_softness: SpringCoefficients::new(p.static_contact_frequency as f32, 10.0),
         normalized_prediction_distance: p.prediction_distance as f32,
-        // Stale recycled contacts give phantom kN forces during insertion (DESIGN §7).
+        // Stale recycled contacts give phantom kN forces during insertion (measured on rapier3d 0.36).
         contact_recycling: false,
         // Friction in both passes: otherwise a held peg creeps out of the grasp (~0.2 mm/s).
         friction_in_bias_pass: true,

@@ -10,14 +10,14 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 
+use learner::replay::Transition;
+use learner::{ActMode, PolicySnapshot};
 use protocol::link::{Action, EndReason, EpisodeStart, ObservationMsg};
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use rt_controller::config::ActionLimits;
 
 use crate::features::{ObservationStack, features, from_box};
-use crate::learner::agent::{ActMode, PolicySnapshot};
-use crate::learner::replay::Transition;
 use crate::policy::{EpisodeOutcome, Policy};
 use crate::rewards::shaped;
 
@@ -49,8 +49,6 @@ pub struct ActorShared {
     /// Steps of each episode not yet collected, by episode number: the next episode may start
     /// before its owner has taken the last one's.
     pub steps: BTreeMap<u32, Vec<ActedStep>>,
-    /// The owner wants no more episodes.
-    pub stopped: bool,
 }
 
 /// The learned policy as a [`Policy`] for the learner link.

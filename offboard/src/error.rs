@@ -28,6 +28,10 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// The learner failed (configuration, diverged, checkpoint, its files).
+    #[cfg(feature = "learning")]
+    #[error("learner: {0}")]
+    Learner(#[from] learner::Error),
     /// A command-line argument or configuration value is unusable.
     #[error("{0}")]
     Usage(String),

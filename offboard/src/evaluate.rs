@@ -6,13 +6,14 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use learner::ActMode;
 use protocol::link::OrientationRequest;
 use serde::Serialize;
 
 use crate::Error;
 use crate::actor::{ActorShared, LearnedPolicy};
+use crate::checkpoint;
 use crate::flips::{Flip, FlipKind, flips};
-use crate::learner::agent::{ActMode, Agent};
 use crate::policy::{EpisodeRequest, Policy};
 use crate::report::{self, EpisodeRecord, Summary, write_atomic};
 use crate::rewards::Task;
@@ -71,14 +72,13 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
     if config.episodes == 0 {
         return Err(Error::Usage("--episodes must be at least 1".into()));
     }
-    let agent = Agent::load(&config.checkpoint)?;
+    let agent = checkpoint::load(&config.checkpoint)?;
     // SAC-X acts with its main intention throughout; MPO has only its one task.
     let main = if agent.config().tasks > Task::Insert.index() { Task::Insert.index() } else { 0 };
     let shared = Arc::new(Mutex::new(ActorShared {
-        snapshot: agent.snapshot(),
+        snapshot: agent.snapshot()?,
         plans: VecDeque::from([vec![main]]),
         steps: Default::default(),
-        stopped: false,
     }));
     let ticks = config.rig.controller.episode_ticks;
     let limits = config.rig.controller.action.clone();

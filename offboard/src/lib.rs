@@ -1,14 +1,24 @@
-//! Everything above the controller: rewards, the scripted expert, the wiring of cell,
-//! controller and policy, and (in `bin/peg.rs`) the command line.
+//! Everything above the controller.
+//!
+//! The cell side: rewards, observation features, the policy interface and the scripted expert,
+//! the wiring of cell, controller and policy (the rig), recordings and flips.
+//!
+//! The training app, with the `learning` feature (on by default): actors driving the cell with
+//! the learned policy, training and evaluation on the [`learner`] crate, plots, and (in
+//! `bin/peg.rs`) the command line.
 
+#[cfg(feature = "learning")]
 pub mod actor;
+#[cfg(feature = "learning")]
+pub mod checkpoint;
 mod error;
+#[cfg(feature = "learning")]
 pub mod evaluate;
 pub mod expert;
 pub mod features;
 pub mod flips;
 pub mod frames;
-pub mod learner;
+#[cfg(feature = "learning")]
 pub mod plots;
 pub mod policy;
 pub mod pose;
@@ -16,6 +26,9 @@ pub mod recording;
 pub mod report;
 pub mod rewards;
 pub mod rig;
+#[cfg(feature = "learning")]
 pub mod train;
+#[cfg(feature = "learning")]
+pub mod updates;
 
 pub use error::Error;

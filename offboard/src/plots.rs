@@ -1,6 +1,8 @@
 //! The paper's training figures from a run's `metrics.csv`: each task's episode return as a
 //! moving mean over 50 episodes (`rewards.png`), and how often the scheduler chose each intention,
-//! over the same window (`intentions.png`).
+//! over the same window (`intentions.png`); and from its `updates.csv` (when it has rows) the
+//! learner's own figures in `updates.png`: the critic's loss, the temperatures, every M-step KL
+//! as a fraction of its bound, and the line search's step fraction.
 //!
 //! Text is drawn with DejaVu Sans from the system (Debian's fonts-dejavu-core), through plotters'
 //! pure-Rust glyph rasteriser.
@@ -82,20 +84,40 @@ fn plot_error(e: impl std::fmt::Display) -> Error {
     Error::Usage(format!("plot: {e}"))
 }
 
+/// A series of points and its legend.
+type Series<'a> = (&'a str, Vec<(f64, f64)>);
+
 /// One figure: a line per series, against the episode.
-fn figure(path: &Path, title: &str, y_label: &str, series: &[(&str, Vec<(f64, f64)>)]) -> Result<(), Error> {
-    let episodes = series.iter().map(|(_, s)| s.len()).max().unwrap_or(0).max(1) as f64;
-    let top = series.iter().flat_map(|(_, s)| s.iter().map(|p| p.1)).fold(0.0f64, f64::max).max(1e-6) * 1.05;
+fn figure(path: &Path, title: &str, y_label: &str, series: &[Series]) -> Result<(), Error> {
     let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let mut chart = ChartBuilder::on(&root)
+    chart(&root, title, "episode", y_label, series)?;
+    root.present().map_err(plot_error)
+}
+
+/// One chart on `area`: a line per series, the x axis from 1 to the last point's x.
+fn chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<(), Error>
+where
+    DB::ErrorType: 'static,
+{
+    let last = series.iter().flat_map(|(_, s)| s.last().map(|p| p.0)).fold(1.0f64, f64::max);
+    let finite = |v: f64| v.is_finite().then_some(v);
+    let top =
+        series.iter().flat_map(|(_, s)| s.iter().filter_map(|p| finite(p.1))).fold(0.0f64, f64::max).max(1e-6) * 1.05;
+    let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 24))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(1.0..episodes.max(2.0), 0.0..top)
+        .build_cartesian_2d(1.0..last.max(2.0), 0.0..top)
         .map_err(plot_error)?;
-    chart.configure_mesh().x_desc("episode").y_desc(y_label).draw().map_err(plot_error)?;
+    chart.configure_mesh().x_desc(x_label).y_desc(y_label).draw().map_err(plot_error)?;
     for (i, (name, points)) in series.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         chart
@@ -105,17 +127,82 @@ fn figure(path: &Path, title: &str, y_label: &str, series: &[(&str, Vec<(f64, f6
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_error)?;
+    Ok(())
+}
+
+/// `updates.csv` as columns by name, or `None` while it has no rows.
+fn update_columns(path: &Path) -> Result<Option<Vec<(String, Vec<f64>)>>, Error> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(Error::Format { path: path.display().to_string(), message: e.to_string() }),
+    };
+    let mut lines = text.lines();
+    let mut columns: Vec<(String, Vec<f64>)> =
+        lines.next().unwrap_or_default().split(',').map(|name| (name.to_string(), Vec::new())).collect();
+    for (i, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.len() != columns.len() {
+            let message = format!("line {}: {} fields, the header has {}", i + 2, fields.len(), columns.len());
+            return Err(Error::Format { path: path.display().to_string(), message });
+        }
+        for ((_, values), field) in columns.iter_mut().zip(fields) {
+            values.push(field.parse().unwrap_or(f64::NAN));
+        }
+    }
+    Ok(columns.first().is_some_and(|(_, v)| !v.is_empty()).then_some(columns))
+}
+
+/// Draws `updates.png` from the run's `updates.csv`; `None` when it has no rows yet.
+fn plot_updates(run: &Path) -> Result<Option<PathBuf>, Error> {
+    let Some(columns) = update_columns(&run.join(crate::updates::FILE))? else { return Ok(None) };
+    let column = |name: &str| columns.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_slice());
+    let x = column("update").unwrap_or_default().to_vec();
+    let against = |values: &[f64]| x.iter().copied().zip(values.iter().copied()).collect::<Vec<_>>();
+    let named = |prefix: &str| -> Vec<Series> {
+        columns.iter().filter(|(n, _)| n.starts_with(prefix)).map(|(n, v)| (&n[prefix.len()..], against(v))).collect()
+    };
+    // Each KL divided by its bound: 1 is the bound.
+    let mut kls = Vec::new();
+    for (kind, bound) in [("categorical", "epsilon_categorical"), ("mean", "epsilon_mean"), ("std", "epsilon_std")] {
+        let bound = column(bound).unwrap_or_default();
+        for (name, values) in columns.iter().filter(|(n, _)| n.starts_with(&format!("kl_{kind}_"))) {
+            let ratio: Vec<f64> = values.iter().zip(bound).map(|(kl, b)| kl / b).collect();
+            kls.push((name.as_str(), against(&ratio)));
+        }
+    }
+    let loss = vec![("critic", against(column("critic_loss").unwrap_or_default()))];
+    let step = vec![("kept", against(column("step_fraction").unwrap_or_default()))];
+    let panels = [
+        ("Critic loss", "mean squared TD error", loss),
+        ("Temperatures", "η per task", named("temperature_")),
+        ("M-step KLs", "KL / its bound", kls),
+        ("Line search", "fraction of the step kept", step),
+    ];
+    let path = run.join("updates.png");
+    draw_panels(&path, &panels)?;
+    Ok(Some(path))
+}
+
+/// Charts against the update, two by two, into one PNG.
+fn draw_panels(path: &Path, panels: &[(&str, &str, Vec<Series>)]) -> Result<(), Error> {
+    let root = BitMapBackend::new(path, (1600, 1000)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    for (area, (title, y_label, series)) in root.split_evenly((2, 2)).iter().zip(panels) {
+        chart(area, title, "update", y_label, series)?;
+    }
     root.present().map_err(plot_error)
 }
 
-/// Writes `rewards.png` and `intentions.png` beside the run's `metrics.csv`; returns their paths.
-pub fn plot_run(run: &Path) -> Result<[PathBuf; 2], Error> {
+/// Writes `rewards.png` and `intentions.png` beside the run's `metrics.csv`, and `updates.png`
+/// once `updates.csv` has rows; returns their paths.
+pub fn plot_run(run: &Path) -> Result<Vec<PathBuf>, Error> {
     let rows = parse(&run.join("metrics.csv"))?;
     if rows.is_empty() {
         return Err(Error::Usage(format!("{}: no episodes to plot yet", run.display())));
     }
     font_ready()?;
-    let rewards: Vec<(&str, Vec<(f64, f64)>)> = Task::ALL
+    let rewards: Vec<Series> = Task::ALL
         .iter()
         .map(|task| (task.name(), moving_mean(&rows.iter().map(|r| r.returns[task.index()]).collect::<Vec<_>>())))
         .collect();
@@ -126,11 +213,13 @@ pub fn plot_run(run: &Path) -> Result<[PathBuf; 2], Error> {
             .map(|r| r.intentions.iter().filter(|&&t| t == task).count() as f64 / r.intentions.len().max(1) as f64)
             .collect()
     };
-    let intentions: Vec<(&str, Vec<(f64, f64)>)> =
+    let intentions: Vec<Series> =
         Task::ALL.iter().map(|task| (task.name(), moving_mean(&share(task.index())))).collect();
     let intentions_path = run.join("intentions.png");
     figure(&intentions_path, "Scheduler's intentions", &format!("share of segments (mean of {WINDOW})"), &intentions)?;
-    Ok([rewards_path, intentions_path])
+    let mut paths = vec![rewards_path, intentions_path];
+    paths.extend(plot_updates(run)?);
+    Ok(paths)
 }
 
 #[cfg(test)]
@@ -163,11 +252,22 @@ mod tests {
             ));
         }
         std::fs::write(dir.join("metrics.csv"), &csv).unwrap();
-        for png in plot_run(&dir).unwrap() {
+        assert_eq!(plot_run(&dir).unwrap().len(), 2, "no updates.csv, no updates.png");
+        let config = learner::LearnerConfig::sacx(2);
+        let mut updates = crate::updates::header(&["reach", "insert"], 1);
+        for u in 1..=30 {
+            updates.push_str(&format!("\n{}", crate::updates::row(&crate::updates::example(u), &config)));
+        }
+        std::fs::write(dir.join("updates.csv"), &updates).unwrap();
+        let pngs = plot_run(&dir).unwrap();
+        assert_eq!(pngs.last().unwrap().file_name().unwrap(), "updates.png");
+        for png in pngs {
             let bytes = std::fs::read(&png).unwrap();
             assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", png.display());
             assert!(bytes.len() > 10_000, "{} holds almost nothing", png.display());
         }
+        std::fs::write(dir.join("updates.csv"), "update,critic_loss\n1,2,3\n").unwrap();
+        assert!(matches!(plot_run(&dir), Err(Error::Format { .. })), "a row longer than the header");
         std::fs::write(dir.join("metrics.csv"), "header\n1,0,dance,0,1,2,3,4,5,6,7,0,0\n").unwrap();
         assert!(matches!(plot_run(&dir), Err(Error::Format { .. })));
         std::fs::remove_dir_all(&dir).unwrap();

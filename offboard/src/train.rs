@@ -10,8 +10,10 @@
 //! `checkpoint_every` episodes. `resume` continues a run from its last checkpoint with all of its
 //! replay.
 //!
-//! A run directory holds `agent.ckpt`, `state.json`, `replay.log` and `metrics.csv` (per
-//! episode: each task's return, the intentions, success, the flips by drop and by poke).
+//! A run directory holds `agent.ckpt`, `state.json`, `replay.log`, `metrics.csv` (per
+//! episode: each task's return, the intentions, success, the flips by drop and by poke) and
+//! `updates.csv` (every Nth update's losses, temperatures, KLs, bounds and multipliers:
+//! [`crate::updates`]).
 
 use std::fs::OpenOptions;
 use std::io::Write;
@@ -19,25 +21,30 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::thread;
 
-use crossbeam_channel::{Receiver, TryRecvError, unbounded};
+use crossbeam_channel::{Receiver, Sender, TryRecvError, bounded, unbounded};
 use protocol::link::{ACTION_DIM, OrientationRequest};
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use serde::{Deserialize, Serialize};
 
+use learner::backend::Train;
+use learner::rate_limiter::RateLimiter;
+use learner::replay::Transition;
+use learner::replay_log::{LoggedReplay, ReplayLog};
+use learner::scheduler::{Scheduler, SchedulerConfig};
+use learner::{ActMode, Agent, Dims, LearnerConfig, PolicySnapshot};
+
 use crate::Error;
 use crate::actor::{ActedStep, ActorShared, LearnedPolicy, transitions};
+use crate::checkpoint;
 use crate::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use crate::features::{ObservationStack, STACKED, features, to_box};
 use crate::flips::{FlipKind, flips};
-use crate::learner::agent::{ActMode, Agent, Dims, LearnerConfig};
-use crate::learner::replay::Transition;
-use crate::learner::replay_log::ReplayLog;
-use crate::learner::scheduler::{Scheduler, SchedulerConfig};
 use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy};
 use crate::report::write_atomic;
 use crate::rewards::{TASKS, Task};
 use crate::rig::{PolicyFactory, RigConfig, run_episodes};
+use crate::updates::{self, UpdatesCsv};
 
 /// Which agent trains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -52,7 +59,7 @@ impl Algorithm {
     /// The learner's default configuration for this algorithm.
     pub fn learner(self) -> LearnerConfig {
         match self {
-            Self::SacxRhpo => LearnerConfig::default(),
+            Self::SacxRhpo => LearnerConfig::sacx(TASKS),
             Self::Mpo => LearnerConfig::mpo(),
         }
     }
@@ -83,10 +90,14 @@ pub struct TrainConfig {
     pub resume: bool,
     /// Seed of the run; episode `i` resets the cell with `seed + i`.
     pub seed: u32,
+    /// The tip's orientation at each episode's reset.
+    pub orientation: OrientationRequest,
     /// Learner updates per environment step.
     pub updates_per_step: f64,
     /// Episodes between checkpoints.
     pub checkpoint_every: u32,
+    /// Updates between rows of `updates.csv`.
+    pub update_metrics_every: u64,
     /// Intentions per episode (SAC-X's segments).
     pub segments: usize,
     /// Scripted-expert episodes put into replay before learning starts.
@@ -108,8 +119,10 @@ impl TrainConfig {
             out,
             resume: false,
             seed: 1,
+            orientation: OrientationRequest::Random,
             updates_per_step: 0.05,
             checkpoint_every: 10,
+            update_metrics_every: 10,
             segments: 3,
             seed_expert_episodes: 0,
             reload_replay: None,
@@ -305,7 +318,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
             return Err(Error::Usage(format!("{} was trained with {:?}", config.out.display(), state.algorithm)));
         }
         let state = RunState { generation: state.generation + 1, ..state };
-        (Agent::load(&agent_path)?, state)
+        (checkpoint::load(&agent_path)?, state)
     } else {
         if state_path.exists() {
             return Err(Error::Usage(format!(
@@ -313,23 +326,18 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
                 config.out.display()
             )));
         }
-        let scheduler =
-            Scheduler::new(SchedulerConfig { tasks, segments: config.segments, ..SchedulerConfig::default() });
+        let scheduler = Scheduler::new(SchedulerConfig { segments: config.segments, ..SchedulerConfig::sac_q(tasks) });
         let state = RunState { algorithm: config.algorithm, generation: 0, episodes_done: 0, env_steps: 0, scheduler };
         (Agent::new(config.learner.clone(), dims, u64::from(config.seed))?, state)
     };
-    let (mut log, recovered) = ReplayLog::open(&log_path)?;
-    for t in recovered.transitions {
-        agent.observe(t)?;
-    }
     // An episode the log holds only part of (killed while it was written) ends where it stops;
     // it is run again whole, under a new generation of episode ids.
-    agent.close_open_episodes();
+    let learner = agent.config();
+    let (mut replay, _) = LoggedReplay::open(&log_path, learner.replay_capacity, dims, learner.tasks)?;
     if let Some(dir) = config.reload_replay.as_ref().filter(|_| !config.resume) {
         let (_, reloaded) = ReplayLog::open(&run_paths(dir).2)?;
         for t in reloaded.transitions {
-            log.append(&t)?;
-            agent.observe(t)?;
+            replay.insert(t)?;
         }
     }
     // Metrics rows past the checkpoint belong to episodes that will be run again.
@@ -340,33 +348,48 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
         format!("{METRICS_HEADER}\n{}", kept.iter().map(|r| format!("{r}\n")).collect::<String>()).as_bytes(),
     )?;
     let mut metrics = OpenOptions::new().append(true).open(&metrics_path)?;
+    let task_names: Vec<&str> = match config.algorithm {
+        Algorithm::SacxRhpo => Task::ALL.iter().map(|t| t.name()).collect(),
+        Algorithm::Mpo => vec!["shaped"],
+    };
+    let mut updates_csv = UpdatesCsv::open(
+        &config.out,
+        &updates::header(&task_names, dims.action),
+        config.update_metrics_every,
+        agent.updates(),
+    )?;
 
     let mut rng = SmallRng::seed_from_u64(u64::from(config.seed) ^ u64::from(state.episodes_done) << 32);
     let episode_base = state.episodes_done;
     if state.episodes_done == 0 && !config.resume {
-        seed_with_expert(config, &mut agent, &mut log, shaped_only)?;
+        seed_with_expert(config, &mut replay, shaped_only)?;
     }
 
     // Actors: episode ids are spread round-robin; each actor has its own cell and controller.
     let remaining = config.episodes.saturating_sub(state.episodes_done);
     let (report_tx, report_rx) = unbounded::<Result<EpisodeReport, Error>>();
-    let mut shared = Vec::new();
+    let mut planners = Vec::new();
     let mut handles = Vec::new();
     for actor in 0..config.actors.min(remaining.max(1) as usize) {
-        let plans = [plan(config.algorithm, &state.scheduler, config.segments, &mut rng)].into();
+        // Room for one plan: the learner sends the next only once the actor has taken this one.
+        let (plan_tx, plan_rx) = bounded::<EpisodePlan>(1);
+        let first = EpisodePlan {
+            snapshot: agent.snapshot()?,
+            intentions: plan(config.algorithm, &state.scheduler, config.segments, &mut rng),
+        };
         let slot = Arc::new(Mutex::new(ActorShared {
-            snapshot: agent.snapshot(),
-            plans,
+            snapshot: first.snapshot.clone(),
+            plans: Default::default(),
             steps: Default::default(),
-            stopped: false,
         }));
-        shared.push(slot.clone());
+        let _ = plan_tx.send(first);
+        planners.push(plan_tx);
         let requests: Vec<EpisodeRequest> = (episode_base..config.episodes)
             .filter(|e| (e - episode_base) as usize % config.actors == actor)
             .map(|e| EpisodeRequest {
                 episode: e + 1,
                 seed: config.seed.wrapping_add(e),
-                orientation: OrientationRequest::Random,
+                orientation: config.orientation,
                 stop_on_success: false,
                 record: true,
             })
@@ -378,10 +401,13 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
         let seed = u64::from(config.seed) * 1000 + actor as u64 + u64::from(episode_base) * 7919;
         handles.push(thread::spawn(move || {
             // One episode at a time, each started only once the learner has planned it: the
-            // learner holds an actor back while its updates lag behind the ratio.
+            // learner holds an actor back while its updates lag behind the ratio, and stops it
+            // by hanging up.
             for request in requests {
-                if !wait_for_plan(&slot) {
-                    return;
+                let Ok(next) = plan_rx.recv() else { return };
+                if let Ok(mut s) = slot.lock() {
+                    s.snapshot = next.snapshot;
+                    s.plans.push_back(next.intentions);
                 }
                 let policy_slot = slot.clone();
                 let limits = rig.controller.action.clone();
@@ -435,68 +461,66 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     }
     drop(report_tx);
 
-    let result =
-        learn(config, &mut agent, &mut state, &mut log, &mut metrics, &report_rx, &shared, &mut rng, &mut progress);
+    let mut files = RunFiles { replay: &mut replay, metrics: &mut metrics, updates: &mut updates_csv };
+    let result = learn(config, &mut agent, &mut state, &mut files, &report_rx, &planners, &mut rng, &mut progress);
     // Actors finish the episode they are in, and start no other.
-    for slot in &shared {
-        if let Ok(mut s) = slot.lock() {
-            s.stopped = true;
-        }
-    }
+    drop(planners);
     drop(report_rx);
     for handle in handles {
         let _ = handle.join();
     }
     result?;
-    checkpoint(&agent, &state, &log, &config.out)?;
-    Ok(TrainSummary { episodes: state.episodes_done, updates: agent.updates(), replay: agent.replay().len() })
+    save_run(&agent, &state, &replay, &config.out)?;
+    Ok(TrainSummary { episodes: state.episodes_done, updates: agent.updates(), replay: replay.replay().len() })
 }
 
-/// Waits until the learner has planned the actor's next episode; false once it has stopped.
-fn wait_for_plan(slot: &Mutex<ActorShared>) -> bool {
-    loop {
-        match slot.lock() {
-            Ok(s) if s.stopped => return false,
-            Ok(s) if !s.plans.is_empty() => return true,
-            Ok(_) => {}
-            Err(_) => return false,
-        }
-        thread::sleep(std::time::Duration::from_millis(2));
-    }
+/// What the learner writes as it goes.
+struct RunFiles<'a> {
+    replay: &'a mut LoggedReplay,
+    metrics: &'a mut std::fs::File,
+    updates: &'a mut UpdatesCsv,
 }
 
-/// The learner's loop: take episodes as they come, update between them, and let an actor start
-/// its next episode once the updates are within one episode of the ratio.
+/// What an actor needs to start its next episode.
+struct EpisodePlan {
+    /// The policy to act with.
+    snapshot: PolicySnapshot,
+    /// The intentions of its segments.
+    intentions: Vec<usize>,
+}
+
+/// The learner's loop: take episodes as they come and update between them, as the rate limiter
+/// allows; an actor gets its next episode's plan only while the learner is within one episode
+/// of the update ratio.
 #[allow(clippy::too_many_arguments)]
 fn learn(
     config: &TrainConfig,
-    agent: &mut Agent,
+    agent: &mut Agent<Train>,
     state: &mut RunState,
-    log: &mut ReplayLog,
-    metrics: &mut std::fs::File,
+    files: &mut RunFiles,
     reports: &Receiver<Result<EpisodeReport, Error>>,
-    shared: &[Arc<Mutex<ActorShared>>],
+    planners: &[Sender<EpisodePlan>],
     rng: &mut SmallRng,
     progress: &mut impl FnMut(&EpisodeMetrics),
 ) -> Result<(), Error> {
+    let slack = config.updates_per_step * f64::from(config.rig.controller.episode_ticks);
+    let limiter = RateLimiter::new(config.updates_per_step, agent.config().min_replay, slack)?;
+    // Whether replay had a segment to sample last time: if not, only new episodes can help.
     let mut replay_sampleable = true;
     let mut waiting: Vec<usize> = Vec::new();
-    let slack = config.updates_per_step * f64::from(config.rig.controller.episode_ticks);
     while state.episodes_done < config.episodes {
-        let debt = config.updates_per_step * state.env_steps as f64 - agent.updates() as f64;
-        let learning = replay_sampleable && agent.replay().len() >= agent.config().min_replay;
-        if debt <= slack || !learning {
+        let (inserted, updates, size) = (state.env_steps, agent.updates(), files.replay.replay().len());
+        if !replay_sampleable || limiter.can_insert(inserted, updates, size) {
             for actor in waiting.drain(..) {
-                if let Some(slot) = shared.get(actor)
-                    && let Ok(mut s) = slot.lock()
-                {
-                    s.snapshot = agent.snapshot();
-                    s.plans.push_back(plan(config.algorithm, &state.scheduler, config.segments, rng));
-                }
+                let next = EpisodePlan {
+                    snapshot: agent.snapshot()?,
+                    intentions: plan(config.algorithm, &state.scheduler, config.segments, rng),
+                };
+                // An actor that has gone (its requests done, or failed) needs no plan.
+                let _ = planners.get(actor).map(|p| p.send(next));
             }
         }
-        let can_update = learning && debt > 0.0;
-        let report = if can_update {
+        let report = if replay_sampleable && limiter.can_update(inserted, updates, size) {
             match reports.try_recv() {
                 Ok(report) => Some(report),
                 Err(TryRecvError::Empty) => None,
@@ -509,15 +533,20 @@ fn learn(
             }
         };
         let Some(report) = report else {
-            replay_sampleable = agent.update().is_some();
+            let c = agent.config();
+            let batch = files.replay.replay().sample(c.batch_segments, c.segment_length, rng);
+            replay_sampleable = batch.is_some();
+            if let Some(batch) = batch {
+                let measured = agent.update(&batch)?;
+                files.updates.record(&measured, agent.config())?;
+            }
             continue;
         };
         let report = report?;
         replay_sampleable = true;
         state.env_steps += report.transitions.len() as u64;
         for t in report.transitions {
-            log.append(&t)?;
-            agent.observe(t)?;
+            files.replay.insert(t)?;
         }
         state.scheduler.update(&report.intentions, &report.segment_main_returns);
         state.episodes_done += 1;
@@ -530,24 +559,19 @@ fn learn(
             success: report.success,
             flips: report.flips,
             updates: agent.updates(),
-            replay: agent.replay().len(),
+            replay: files.replay.replay().len(),
         };
-        writeln!(metrics, "{}", row.csv())?;
+        writeln!(files.metrics, "{}", row.csv())?;
         progress(&row);
         if state.episodes_done.is_multiple_of(config.checkpoint_every) {
-            checkpoint(agent, state, log, &config.out)?;
+            save_run(agent, state, files.replay, &config.out)?;
         }
     }
     Ok(())
 }
 
 /// Scripted-expert episodes into replay (and the log) before learning.
-fn seed_with_expert(
-    config: &TrainConfig,
-    agent: &mut Agent,
-    log: &mut ReplayLog,
-    shaped_only: bool,
-) -> Result<(), Error> {
+fn seed_with_expert(config: &TrainConfig, replay: &mut LoggedReplay, shaped_only: bool) -> Result<(), Error> {
     if config.seed_expert_episodes == 0 {
         return Ok(());
     }
@@ -579,17 +603,16 @@ fn seed_with_expert(
         |_, _| {},
     )?;
     for t in collected.into_inner().unwrap_or_default() {
-        log.append(&t)?;
-        agent.observe(t)?;
+        replay.insert(t)?;
     }
     Ok(())
 }
 
 /// Agent and progress written atomically, the replay log synced.
-fn checkpoint(agent: &Agent, state: &RunState, log: &ReplayLog, out: &Path) -> Result<(), Error> {
+fn save_run(agent: &Agent<Train>, state: &RunState, replay: &LoggedReplay, out: &Path) -> Result<(), Error> {
     let (agent_path, state_path, _, _) = run_paths(out);
-    log.sync()?;
-    agent.save(&agent_path)?;
+    replay.sync()?;
+    checkpoint::save(agent, &agent_path)?;
     let json = serde_json::to_string_pretty(state).map_err(|e| Error::Usage(e.to_string()))?;
     write_atomic(&state_path, json.as_bytes())
 }

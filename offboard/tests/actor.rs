@@ -3,14 +3,18 @@
 
 use std::sync::{Arc, Mutex};
 
+use learner::backend::CpuTrain;
+use learner::nets::{CriticNetConfig, PolicyNetConfig};
+use learner::replay::Replay;
+use learner::{ActMode, Agent, Dims, LearnerConfig};
 use offboard::actor::{ActorShared, LearnedPolicy, transitions};
 use offboard::features::STACKED;
-use offboard::learner::agent::{ActMode, Agent, Dims, LearnerConfig};
-use offboard::learner::nets::{CriticNetConfig, PolicyNetConfig};
 use offboard::policy::{EpisodeOutcome, EpisodeRequest, Policy};
 use offboard::rewards::TASKS;
 use offboard::rig::{RigConfig, run_episodes};
 use protocol::link::{ACTION_DIM, EndReason, OrientationRequest};
+use rand::SeedableRng;
+use rand::rngs::SmallRng;
 
 const TICKS: u32 = 60;
 
@@ -25,20 +29,19 @@ fn small() -> LearnerConfig {
         critic: CriticNetConfig { torso: vec![32], head_hidden: vec![16] },
         batch_segments: 4,
         min_replay: 1,
-        ..LearnerConfig::default()
+        ..LearnerConfig::sacx(TASKS)
     }
 }
 
 #[test]
 fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transitions() {
-    let mut agent = Agent::new(small(), Dims { observation: STACKED, action: ACTION_DIM }, 5).unwrap();
+    let mut agent = Agent::<CpuTrain>::new(small(), Dims { observation: STACKED, action: ACTION_DIM }, 5).unwrap();
     let mut config = RigConfig::default();
     config.controller.episode_ticks = TICKS;
     let shared = Arc::new(Mutex::new(ActorShared {
-        snapshot: agent.snapshot(),
+        snapshot: agent.snapshot().unwrap(),
         plans: [vec![0, 3, 6]].into(),
         steps: Default::default(),
-        stopped: false,
     }));
     let policy_shared = shared.clone();
     let limits = config.controller.action.clone();
@@ -77,9 +80,13 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
     let shaped = transitions(&outcome, &acted, 1, true);
     assert!(shaped.iter().all(|t| t.rewards.len() == 1));
 
+    let dims = agent.dims();
+    let mut replay = Replay::new(1000);
     for t in episode {
-        agent.observe(t).unwrap();
+        t.check(dims, TASKS).unwrap();
+        replay.push(t);
     }
-    let metrics = agent.update().expect("an update on the episode");
+    let batch = replay.sample(4, 4, &mut SmallRng::seed_from_u64(1)).expect("segments of the episode");
+    let metrics = agent.update(&batch).expect("an update on the episode");
     assert!(metrics.critic_loss.is_finite() && metrics.temperature.len() == TASKS);
 }

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use offboard::learner::agent::Agent;
-use offboard::learner::replay_log::ReplayLog;
+use learner::replay_log::ReplayLog;
+use offboard::checkpoint;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("peg-train-test-{}-{name}", std::process::id()));
@@ -33,7 +33,20 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
     for algo in ["sacx-rhpo", "mpo"] {
         let out = scratch(algo);
         let status = peg(
-            &["--algo", algo, "--episodes", "2", "--actors", "1", "--min-replay", "300", "--updates-per-step", "0.002"],
+            &[
+                "--algo",
+                algo,
+                "--episodes",
+                "2",
+                "--actors",
+                "1",
+                "--min-replay",
+                "300",
+                "--updates-per-step",
+                "0.002",
+                "--update-metrics-every",
+                "1",
+            ],
             &out,
         )
         .status()
@@ -43,9 +56,17 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
         assert_eq!(rows.len(), 2, "{algo}: {rows:?}");
         assert!(rows[0].starts_with("1,0,") && rows[1].starts_with("2,0,"));
         assert_eq!(logged(&out), 2 * 600, "{algo}: one transition per tick");
-        let agent = Agent::load(&out.join("agent.ckpt")).unwrap();
+        let agent = checkpoint::load(&out.join("agent.ckpt")).unwrap();
         assert!(agent.updates() >= 1, "{algo}: no learner update ran");
         assert_eq!(agent.config().tasks, if algo == "mpo" { 1 } else { 7 });
+        // Every update's metrics are in updates.csv, one row each, as wide as its header.
+        let updates = std::fs::read_to_string(out.join("updates.csv")).unwrap();
+        let lines: Vec<&str> = updates.lines().collect();
+        assert_eq!(lines.len() as u64, 1 + agent.updates(), "{algo}: {updates}");
+        let width = lines[0].split(',').count();
+        assert!(lines.iter().all(|l| l.split(',').count() == width), "{algo}: ragged updates.csv");
+        assert!(lines[0].contains(if algo == "mpo" { "temperature_shaped" } else { "kl_categorical_insert" }));
+        assert!(out.join("updates.png").exists(), "{algo}: peg train drew no updates.png");
 
         // `peg eval` runs the trained policy's mean and reports as `peg run` does, with flips.
         let eval_out = out.join("eval");
@@ -108,7 +129,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
     assert_eq!(logged(&out), before_kill + rerun * 100);
     // The ratio held: actors waited for the learner, which kept within one episode (the last
     // one's updates are not waited for) of 0.05 updates per step.
-    let agent = Agent::load(&out.join("agent.ckpt")).unwrap();
+    let agent = checkpoint::load(&out.join("agent.ckpt")).unwrap();
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("state.json")).unwrap()).unwrap();
     let steps = state["env_steps"].as_u64().unwrap() as f64;

@@ -2,7 +2,7 @@
 //! (an observation stack of 168 values, 5 action dimensions), batch 512 transitions
 //! (128 segments of 4), 20 action samples per state.
 //!
-//! `cargo bench -p offboard --bench agent_update`: criterion's median for single-task MPO
+//! `cargo bench -p learner --bench agent_update`: criterion's median for single-task MPO
 //! (256-256 networks) and for SAC-X + RHPO (seven tasks, 400-200 policy with 3 components,
 //! 400-400 critic with seven heads of 300). `benches/nn-update-step/` holds the backend
 //! comparison against PyTorch on the same MPO step.
@@ -10,17 +10,20 @@
 use std::time::Duration;
 
 use criterion::Criterion;
-use offboard::learner::agent::{Agent, Dims, LearnerConfig};
-use offboard::learner::replay::Transition;
+use learner::backend::Train;
+use learner::replay::{Replay, Transition};
+use learner::{Agent, Dims, LearnerConfig};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
 const DIMS: Dims = Dims { observation: 168, action: 5 };
 
-/// An agent whose replay holds random 600-step episodes, enough to sample from.
-fn filled(config: LearnerConfig) -> Agent {
-    let tasks = config.tasks;
-    let mut agent = Agent::new(LearnerConfig { min_replay: 1, ..config }, DIMS, 1).unwrap();
+/// The cell's tasks: six intentions and the main task.
+const TASKS: usize = 7;
+
+/// A replay of random 600-step episodes, enough to sample from.
+fn filled(tasks: usize) -> Replay {
+    let mut replay = Replay::new(10_000);
     let mut rng = SmallRng::seed_from_u64(2);
     let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
     for episode in 0..4 {
@@ -35,19 +38,28 @@ fn filled(config: LearnerConfig) -> Agent {
                 last: t == 599,
                 next_observation: random(DIMS.observation),
             };
-            agent.observe(transition).unwrap();
+            replay.push(transition);
         }
     }
-    agent
+    replay
 }
 
 fn main() {
     let mut criterion =
         Criterion::default().sample_size(10).measurement_time(Duration::from_secs(20)).configure_from_args();
     let mut group = criterion.benchmark_group("agent_update");
-    for (name, config) in [("mpo", LearnerConfig::mpo()), ("sacx_rhpo", LearnerConfig::default())] {
-        let mut agent = filled(config);
-        group.bench_function(name, |b| b.iter(|| agent.update().unwrap()));
+    for (name, config) in [("mpo", LearnerConfig::mpo()), ("sacx_rhpo", LearnerConfig::sacx(TASKS))] {
+        let replay = filled(config.tasks);
+        let mut rng = SmallRng::seed_from_u64(3);
+        let (segments, length) = (config.batch_segments, config.segment_length);
+        let mut agent = Agent::<Train>::new(config, DIMS, 1).unwrap();
+        group.bench_function(name, |b| {
+            b.iter_batched(
+                || replay.sample(segments, length, &mut rng).unwrap(),
+                |batch| agent.update(&batch).unwrap(),
+                criterion::BatchSize::LargeInput,
+            )
+        });
     }
     group.finish();
     criterion.final_summary();

@@ -1,287 +1,47 @@
 //! The agent the actors and the training loop call: SAC-X with an RHPO policy trained by MPO
-//! (and single-task MPO as the special case of one task and one component).
+//! (and single-task MPO as the special case of one task and one component), on any burn
+//! backend with autodiff.
 //!
 //! - [`Agent::act`] / [`PolicySnapshot::act`]: an action for an observation stack and a task,
 //!   sampled for exploring or the policy's mean for evaluation;
-//! - [`Agent::observe`]: a transition, scored with every task's reward, into replay;
-//! - [`Agent::update`]: one learner step (below), returning its metrics;
-//! - [`Agent::snapshot`]: the policy's parameters for actors on other threads;
-//! - [`Agent::save`] / [`Agent::load`]: an atomic checkpoint.
+//! - [`Agent::update`]: one learner step on a batch of replay segments (below), returning its
+//!   metrics; replay itself is the caller's ([`crate::replay`]);
+//! - [`Agent::snapshot`]: the policy's parameters, on the CPU, for actors on other threads;
+//! - [`Agent::to_bytes`] / [`Agent::from_bytes`]: a checkpoint ([`crate::checkpoint`]).
 //!
 //! One update, on a batch of replay segments:
 //! 1. the target policy samples N actions per state for every task; the target critic scores
 //!    them, giving `V_t(s)` for Retrace and the E-step's `Q_t(s, a_j)`;
-//! 2. per task, the E-step weights and a step of its temperature ([`crate::learner::estep`]);
-//! 3. Retrace targets per task ([`crate::learner::retrace`]) and one Adam step of the critic;
-//! 4. the M-step ([`crate::learner::mstep`]), one Adam step of the policy, and a step of every
+//! 2. per task, the E-step weights and a step of its temperature ([`crate::estep`]);
+//! 3. Retrace targets per task ([`crate::retrace`]) and one Adam step of the critic;
+//! 4. the M-step ([`crate::mstep`]), one Adam step of the policy, and a step of every
 //!    KL multiplier on the KLs it measured;
 //! 5. every `target_period` updates the target networks are set to the online ones.
+//!
+//! The online networks train on the backend `B`; their targets live on its inner backend,
+//! where nothing records gradients.
 
-use std::path::Path;
-
-use burn::module::{AutodiffModule, Module};
+use burn::module::AutodiffModule;
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
-use burn::record::{BinBytesRecorder, FullPrecisionSettings, Recorder};
-use burn::tensor::backend::Backend;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
+use burn::tensor::backend::AutodiffBackend;
+use rand::SeedableRng;
 use rand::rngs::SmallRng;
-use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
-use crate::learner::dual::Dual;
-use crate::learner::estep::e_step_and_update;
-use crate::learner::mixture::GaussianMixture;
-use crate::learner::mstep::{Multipliers, WeightedSamples, m_step, measured_kls};
-use crate::learner::nets::{
-    Cpu, CriticNetConfig, MixturePolicy, MultiHeadCritic, PolicyNetConfig, PolicyOutput, Train, interpolate,
-};
-use crate::learner::replay::{Replay, SegmentBatch, Transition};
-use crate::learner::replay_log::crc32;
-use crate::learner::retrace::{Segment, retrace, trace_coefficient};
+use crate::config::{Dims, LearnerConfig};
+use crate::dual::Dual;
+use crate::estep::e_step_and_update;
+use crate::mstep::{Multipliers, WeightedSamples, m_step, measured_kls};
+use crate::nets::{MixturePolicy, MultiHeadCritic, PolicyOutput, interpolate};
+use crate::policy::{ActMode, Acted, HostPolicy, PolicySnapshot, act, host, tensor};
+use crate::replay::SegmentBatch;
+use crate::retrace::{Segment, retrace, trace_coefficient};
 
-/// Everything that shapes the learner; the defaults are the paper's SAC-X + RHPO.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct LearnerConfig {
-    /// Tasks the critic and the policy's categorical heads serve (SAC-X: six intentions + insert).
-    pub tasks: usize,
-    /// Policy network.
-    pub policy: PolicyNetConfig,
-    /// Critic network.
-    pub critic: CriticNetConfig,
-    /// Actions sampled per state in the E-step (N).
-    pub action_samples: usize,
-    /// Discount γ.
-    pub discount: f64,
-    /// Retrace's λ.
-    pub retrace_lambda: f64,
-    /// Segments per batch.
-    pub batch_segments: usize,
-    /// Steps per segment (the Retrace horizon); a batch holds `batch_segments × segment_length`
-    /// transitions.
-    pub segment_length: usize,
-    /// Adam's learning rate for both networks.
-    pub learning_rate: f64,
-    /// Adam's learning rate for the dual variables.
-    pub dual_learning_rate: f64,
-    /// E-step KL bound ε.
-    pub epsilon: f64,
-    /// Bound on the means' KL per action dimension, ε_μ.
-    pub epsilon_mean: f64,
-    /// Bound on the standard deviations' KL per action dimension, ε_Σ.
-    pub epsilon_std: f64,
-    /// Bound on each task's categorical KL, ε_α (RHPO; the paper does not state it).
-    pub epsilon_categorical: f64,
-    /// Starting temperature η.
-    pub initial_temperature: f64,
-    /// Starting multiplier on the means' KL.
-    pub initial_alpha_mean: f64,
-    /// Starting multiplier on the standard deviations' KL.
-    pub initial_alpha_std: f64,
-    /// Starting multiplier on the categorical's KL.
-    pub initial_alpha_categorical: f64,
-    /// Updates between hard target-network updates.
-    pub target_period: u64,
-    /// Replay capacity in transitions.
-    pub replay_capacity: usize,
-    /// Transitions in replay before updates start.
-    pub min_replay: usize,
-}
-
-impl Default for LearnerConfig {
-    fn default() -> Self {
-        Self {
-            tasks: crate::rewards::TASKS,
-            policy: PolicyNetConfig::default(),
-            critic: CriticNetConfig::default(),
-            action_samples: 20,
-            discount: 0.99,
-            retrace_lambda: 1.0,
-            batch_segments: 128,
-            segment_length: 4,
-            learning_rate: 3e-4,
-            dual_learning_rate: 1e-2,
-            epsilon: 0.1,
-            epsilon_mean: 0.005,
-            epsilon_std: 1e-5,
-            epsilon_categorical: 1e-3,
-            initial_temperature: 1.0,
-            initial_alpha_mean: 10.0,
-            initial_alpha_std: 1000.0,
-            initial_alpha_categorical: 10.0,
-            target_period: 500,
-            replay_capacity: 1_000_000 * crate::rewards::TASKS,
-            min_replay: 2_000,
-        }
-    }
-}
-
-impl LearnerConfig {
-    /// The paper's MPO baseline: one task (the shaped reward), one Gaussian, 256-256 networks,
-    /// target period 200, replay 2e6.
-    pub fn mpo() -> Self {
-        Self {
-            tasks: 1,
-            policy: PolicyNetConfig::mpo(),
-            critic: CriticNetConfig::mpo(),
-            target_period: 200,
-            replay_capacity: 2_000_000,
-            ..Self::default()
-        }
-    }
-
-    fn validate(&self, dims: Dims) -> Result<(), Error> {
-        let positive = [
-            ("tasks", self.tasks),
-            ("action_samples", self.action_samples),
-            ("batch_segments", self.batch_segments),
-            ("segment_length", self.segment_length),
-            ("policy.components", self.policy.components),
-            ("observation width", dims.observation),
-            ("action width", dims.action),
-        ];
-        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
-            return Err(Error::Usage(format!("learner: {name} must be at least 1")));
-        }
-        let bounds = [self.epsilon, self.epsilon_mean, self.epsilon_std, self.epsilon_categorical, self.learning_rate];
-        if !bounds.iter().all(|b| b.is_finite() && *b > 0.0) || !(0.0..=1.0).contains(&self.discount) {
-            return Err(Error::Usage(
-                "learner: bounds and learning rates must be positive, the discount in [0, 1]".into(),
-            ));
-        }
-        Ok(())
-    }
-}
-
-/// Widths of what the environment gives and takes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Dims {
-    /// Observation stack width.
-    pub observation: usize,
-    /// Action dimensions (each in [−1, 1]).
-    pub action: usize,
-}
-
-/// Sample the policy, or take its mean.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ActMode {
-    /// Sample: for exploring actors.
-    Sample,
-    /// The mixture's mean: for evaluation, as the paper evaluates.
-    Mean,
-}
-
-/// An action the policy chose.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Acted {
-    /// The action as sampled (may leave the box; the cell clips).
-    pub action: Vec<f32>,
-    /// Its log-density under the policy that chose it, for off-policy corrections.
-    pub log_prob: f32,
-}
-
-impl Acted {
-    /// The action clipped to the box [−1, 1].
-    pub fn clipped(&self) -> Vec<f32> {
-        self.action.iter().map(|a| a.clamp(-1.0, 1.0)).collect()
-    }
-}
-
-/// The policy's parameters, for actors: cheap to clone, usable on any thread.
-#[derive(Debug, Clone)]
-pub struct PolicySnapshot {
-    policy: MixturePolicy<Cpu>,
-    dims: Dims,
-    /// Learner updates done when the snapshot was taken.
-    pub updates: u64,
-}
-
-/// The host-side copy of a policy output for `rows` states.
-struct HostPolicy {
-    tasks: usize,
-    k: usize,
-    a: usize,
-    logits: Vec<f32>,
-    means: Vec<f32>,
-    stds: Vec<f32>,
-}
-
-fn host<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().to_vec::<f32>().unwrap_or_default()
-}
-
-fn tensor<B: Backend, const D: usize>(values: Vec<f32>, shape: [usize; D], device: &B::Device) -> Tensor<B, D> {
-    Tensor::from_data(TensorData::new(values, shape), device)
-}
-
-impl HostPolicy {
-    fn new<B: Backend>(out: PolicyOutput<B>) -> Self {
-        let [_, tasks, k] = out.logits.dims();
-        let a = out.means.dims()[2];
-        Self { tasks, k, a, logits: host(out.logits), means: host(out.means), stds: host(out.stds) }
-    }
-
-    /// The mixture of task `task` at row `row`.
-    fn mixture(&self, row: usize, task: usize) -> Result<GaussianMixture, Error> {
-        let (k, a) = (self.k, self.a);
-        let logits: Vec<f64> = self.logits[(row * self.tasks + task) * k..][..k].iter().map(|&x| x as f64).collect();
-        let part =
-            |v: &[f32]| (0..k).map(|c| v[(row * k + c) * a..][..a].iter().map(|&x| x as f64).collect()).collect();
-        GaussianMixture::new(&logits, part(&self.means), part(&self.stds))
-            .map_err(|e| Error::Usage(format!("the policy produced an unusable distribution: {e}")))
-    }
-
-    /// The outputs at a subset of rows, as constants on backend `B`.
-    fn select_rows<B: Backend>(&self, rows: &[usize], device: &B::Device) -> PolicyOutput<B> {
-        let gather =
-            |v: &[f32], width: usize| rows.iter().flat_map(|&r| v[r * width..][..width].iter().copied()).collect();
-        let n = rows.len();
-        PolicyOutput {
-            logits: tensor(gather(&self.logits, self.tasks * self.k), [n, self.tasks, self.k], device),
-            means: tensor(gather(&self.means, self.k * self.a), [n, self.k, self.a], device),
-            stds: tensor(gather(&self.stds, self.k * self.a), [n, self.k, self.a], device),
-        }
-    }
-}
-
-fn check_observation(dims: Dims, observation: &[f32]) -> Result<(), Error> {
-    if observation.len() != dims.observation {
-        return Err(Error::Usage(format!(
-            "observation has {} values, the policy takes {}",
-            observation.len(),
-            dims.observation
-        )));
-    }
-    if !observation.iter().all(|x| x.is_finite()) {
-        return Err(Error::Usage("observation holds a non-finite value".into()));
-    }
-    Ok(())
-}
-
-impl PolicySnapshot {
-    /// An action for `observation` under task `task`'s policy.
-    pub fn act(&self, observation: &[f32], task: usize, mode: ActMode, rng: &mut impl Rng) -> Result<Acted, Error> {
-        check_observation(self.dims, observation)?;
-        if task >= self.policy.tasks() {
-            return Err(Error::Usage(format!("task {task} does not exist (the policy has {})", self.policy.tasks())));
-        }
-        let states = tensor::<Cpu, 2>(observation.to_vec(), [1, self.dims.observation], &Default::default());
-        let mixture = HostPolicy::new(self.policy.forward(states)).mixture(0, task)?;
-        let action = match mode {
-            ActMode::Sample => mixture.sample(rng),
-            ActMode::Mean => mixture.mean(),
-        };
-        let log_prob = mixture.log_prob(&action) as f32;
-        Ok(Acted { action: action.into_iter().map(|x| x as f32).collect(), log_prob })
-    }
-
-    /// Widths the policy takes and gives.
-    pub fn dims(&self) -> Dims {
-        self.dims
-    }
-}
+/// The backend without autodiff under a training backend `B`.
+pub type Inner<B> = <B as AutodiffBackend>::InnerBackend;
 
 /// What one update measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -304,13 +64,19 @@ pub struct UpdateMetrics {
     pub kl_mean: Vec<f64>,
     /// Standard deviations' KL per action dimension.
     pub kl_std: Vec<f64>,
+    /// The categorical KLs' multipliers per task, after their step.
+    pub alpha_categorical: Vec<f64>,
+    /// The means' KL multipliers per action dimension, after their step.
+    pub alpha_mean: Vec<f64>,
+    /// The standard deviations' KL multipliers per action dimension, after their step.
+    pub alpha_std: Vec<f64>,
     /// Fraction of the policy's Adam step the KL line search kept.
     pub step_fraction: f64,
 }
 
 /// The M-step's dual variables.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct Duals {
+pub(crate) struct Duals {
     temperature: Vec<Dual>,
     categorical: Vec<Dual>,
     mean: Vec<Dual>,
@@ -318,7 +84,7 @@ struct Duals {
 }
 
 impl Duals {
-    fn new(config: &LearnerConfig, dims: Dims) -> Self {
+    pub(crate) fn new(config: &LearnerConfig, dims: Dims) -> Self {
         let make =
             |n: usize, initial: f64, epsilon: f64| vec![Dual::new(initial, epsilon, config.dual_learning_rate); n];
         Self {
@@ -330,7 +96,6 @@ impl Duals {
     }
 
     fn multipliers(&self) -> Multipliers {
-        let values = |d: &[Dual]| d.iter().map(Dual::value).collect();
         Multipliers { categorical: values(&self.categorical), mean: values(&self.mean), std: values(&self.std) }
     }
 
@@ -341,60 +106,45 @@ impl Duals {
     }
 }
 
-type PolicyOptimizer = OptimizerAdaptor<Adam, MixturePolicy<Train>, Train>;
-type CriticOptimizer = OptimizerAdaptor<Adam, MultiHeadCritic<Train>, Train>;
+/// The current values of some duals.
+fn values(duals: &[Dual]) -> Vec<f64> {
+    duals.iter().map(Dual::value).collect()
+}
 
-/// The learner: networks, their targets, optimisers, duals and replay.
-pub struct Agent {
-    config: LearnerConfig,
-    dims: Dims,
-    policy: MixturePolicy<Train>,
-    critic: MultiHeadCritic<Train>,
-    target_policy: MixturePolicy<Cpu>,
-    target_critic: MultiHeadCritic<Cpu>,
-    policy_optimizer: PolicyOptimizer,
-    critic_optimizer: CriticOptimizer,
-    duals: Duals,
-    replay: Replay,
-    rng: SmallRng,
-    updates: u64,
-    seed: u64,
+type PolicyOptimizer<B> = OptimizerAdaptor<Adam, MixturePolicy<B>, B>;
+type CriticOptimizer<B> = OptimizerAdaptor<Adam, MultiHeadCritic<B>, B>;
+
+/// The learner: networks, their targets, optimisers and duals.
+pub struct Agent<B: AutodiffBackend> {
+    pub(crate) config: LearnerConfig,
+    pub(crate) dims: Dims,
+    pub(crate) device: B::Device,
+    pub(crate) policy: MixturePolicy<B>,
+    pub(crate) critic: MultiHeadCritic<B>,
+    pub(crate) target_policy: MixturePolicy<Inner<B>>,
+    pub(crate) target_critic: MultiHeadCritic<Inner<B>>,
+    pub(crate) policy_optimizer: PolicyOptimizer<B>,
+    pub(crate) critic_optimizer: CriticOptimizer<B>,
+    pub(crate) duals: Duals,
+    pub(crate) rng: SmallRng,
+    pub(crate) updates: u64,
+    pub(crate) seed: u64,
 }
 
 /// Halvings the KL line search tries before it keeps the policy as it was.
 const LINE_SEARCH_HALVINGS: usize = 8;
 
-/// The checkpoint file's first bytes and format version.
-const CHECKPOINT_MAGIC: &[u8; 8] = b"PEGAGNT1";
-
-/// What a checkpoint holds (replay is persisted on its own).
-#[derive(Serialize, Deserialize)]
-struct Checkpoint {
-    config: LearnerConfig,
-    dims: Dims,
-    updates: u64,
-    seed: u64,
-    duals: Duals,
-    policy: Vec<u8>,
-    critic: Vec<u8>,
-    target_policy: Vec<u8>,
-    target_critic: Vec<u8>,
-    policy_optimizer: Vec<u8>,
-    critic_optimizer: Vec<u8>,
-}
-
-type Bytes = BinBytesRecorder<FullPrecisionSettings>;
-
-fn record_error(e: impl std::fmt::Display) -> Error {
-    Error::Usage(format!("checkpoint record: {e}"))
-}
-
-impl Agent {
-    /// A fresh agent for an environment of the given widths; `seed` fixes its sampling.
+impl<B: AutodiffBackend> Agent<B> {
+    /// A fresh agent for an environment of the given widths on `B`'s default device; `seed`
+    /// fixes its initial parameters and its sampling.
     pub fn new(config: LearnerConfig, dims: Dims, seed: u64) -> Result<Self, Error> {
+        Self::on_device(config, dims, seed, B::Device::default())
+    }
+
+    /// A fresh agent on `device`.
+    pub fn on_device(config: LearnerConfig, dims: Dims, seed: u64, device: B::Device) -> Result<Self, Error> {
         config.validate(dims)?;
-        let device = Default::default();
-        Cpu::seed(&device, seed);
+        B::seed(&device, seed);
         let policy = MixturePolicy::new(&config.policy, dims.observation, dims.action, config.tasks, &device);
         let critic = MultiHeadCritic::new(&config.critic, dims.observation, dims.action, config.tasks, &device);
         Ok(Self {
@@ -405,12 +155,12 @@ impl Agent {
             policy_optimizer: AdamConfig::new().init(),
             critic_optimizer: AdamConfig::new().init(),
             duals: Duals::new(&config, dims),
-            replay: Replay::new(config.replay_capacity),
             rng: SmallRng::seed_from_u64(seed),
             updates: 0,
             seed,
             config,
             dims,
+            device,
         })
     }
 
@@ -429,56 +179,32 @@ impl Agent {
         self.updates
     }
 
-    /// The replay.
-    pub fn replay(&self) -> &Replay {
-        &self.replay
-    }
-
-    /// The online policy's parameters, for actors.
-    pub fn snapshot(&self) -> PolicySnapshot {
-        PolicySnapshot { policy: self.policy.valid(), dims: self.dims, updates: self.updates }
+    /// The online policy's parameters on the CPU, for actors.
+    pub fn snapshot(&self) -> Result<PolicySnapshot, Error> {
+        PolicySnapshot::of(self.policy.valid(), &self.config.policy, self.config.tasks, self.dims, self.updates)
     }
 
     /// An action from the online policy (see [`PolicySnapshot::act`]).
     pub fn act(&mut self, observation: &[f32], task: usize, mode: ActMode) -> Result<Acted, Error> {
-        self.snapshot().act(observation, task, mode, &mut self.rng)
+        act(&self.policy.valid(), self.dims, observation, task, mode, &mut self.rng, &self.device)
     }
 
-    /// Stores a transition; rejects one of the wrong shape or with non-finite values.
-    pub fn observe(&mut self, transition: Transition) -> Result<(), Error> {
-        check_observation(self.dims, &transition.observation)?;
-        check_observation(self.dims, &transition.next_observation)?;
-        let finite = transition.action.iter().chain(&transition.rewards).all(|x| x.is_finite());
-        if transition.action.len() != self.dims.action || transition.rewards.len() != self.config.tasks || !finite {
-            return Err(Error::Usage(format!(
-                "transition needs {} finite action values and {} rewards (got {} and {})",
-                self.dims.action,
-                self.config.tasks,
-                transition.action.len(),
-                transition.rewards.len()
+    /// One learner update on `batch` (from [`crate::replay::Replay::sample`] with this agent's
+    /// `batch_segments` and `segment_length`, or any other shape that fits its widths).
+    pub fn update(&mut self, batch: &SegmentBatch) -> Result<UpdateMetrics, Error> {
+        batch.check(self.dims, self.config.tasks)?;
+        let metrics = self.update_on(batch);
+        if !(metrics.critic_loss.is_finite() && metrics.log_likelihood.is_finite()) {
+            return Err(Error::Diverged(format!(
+                "update {}: critic loss {}, M-step log-likelihood {}",
+                metrics.updates, metrics.critic_loss, metrics.log_likelihood
             )));
         }
-        self.replay.push(transition);
-        Ok(())
-    }
-
-    /// Ends the episodes whose last transition never arrived where they stop (see
-    /// [`Replay::close_open`]).
-    pub fn close_open_episodes(&mut self) {
-        self.replay.close_open();
-    }
-
-    /// One learner update, or `None` while replay holds fewer than `min_replay` transitions.
-    pub fn update(&mut self) -> Option<UpdateMetrics> {
-        if self.replay.len() < self.config.min_replay.max(1) {
-            return None;
-        }
-        let batch = self.replay.sample(self.config.batch_segments, self.config.segment_length, &mut self.rng)?;
-        Some(self.update_on(&batch))
+        Ok(metrics)
     }
 
     fn update_on(&mut self, batch: &SegmentBatch) -> UpdateMetrics {
-        let device = Default::default();
+        let device = self.device.clone();
         let Dims { observation: obs, action: act } = self.dims;
         let (segments, length, tasks, n) =
             (batch.segments, batch.length, self.config.tasks, self.config.action_samples);
@@ -488,7 +214,7 @@ impl Agent {
         let step_rows: Vec<usize> =
             (0..segments).flat_map(|s| (0..length).map(move |t| s * states_per_segment + t)).collect();
         let steps = step_rows.len();
-        let states = tensor::<Cpu, 2>(batch.states.clone(), [all_rows, obs], &device);
+        let states = tensor::<Inner<B>, 2>(batch.states.clone(), [all_rows, obs], &device);
 
         // 1. Target policy samples, scored by the target critic.
         let target = HostPolicy::new(self.target_policy.forward(states.clone()));
@@ -525,8 +251,8 @@ impl Agent {
             .filter(|(r, _)| r % states_per_segment < length)
             .flat_map(|(_, s)| s.to_vec())
             .collect::<Vec<f32>>();
-        let step_states_cpu = tensor::<Cpu, 2>(step_states.clone(), [steps, obs], &device);
-        let actions_cpu = tensor::<Cpu, 2>(batch.actions.clone(), [steps, act], &device);
+        let step_states_cpu = tensor::<Inner<B>, 2>(step_states.clone(), [steps, obs], &device);
+        let actions_cpu = tensor::<Inner<B>, 2>(batch.actions.clone(), [steps, act], &device);
         let q_taken = host(self.target_critic.forward(step_states_cpu.clone(), actions_cpu));
 
         // 2. E-step per task, at the steps' own states.
@@ -578,9 +304,9 @@ impl Agent {
             }
         }
         let mean_target = targets.iter().map(|&y| y as f64).sum::<f64>() / targets.len() as f64;
-        let step_states_train = tensor::<Train, 2>(step_states, [steps, obs], &device);
+        let step_states_train = tensor::<B, 2>(step_states, [steps, obs], &device);
         let q = self.critic.forward(step_states_train.clone(), tensor(batch.actions.clone(), [steps, act], &device));
-        let td = q - tensor::<Train, 2>(targets, [steps, tasks], &device);
+        let td = q - tensor::<B, 2>(targets, [steps, tasks], &device);
         let critic_loss = (td.clone() * td).mean();
         let critic_loss_value = host(critic_loss.clone()).first().copied().unwrap_or(f32::NAN) as f64;
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
@@ -588,8 +314,8 @@ impl Agent {
 
         // 4. M-step.
         let online = self.policy.forward(step_states_train);
-        let target_at_steps = target.select_rows::<Train>(&step_rows, &device);
-        let weighted: Vec<WeightedSamples<Train>> = (0..tasks)
+        let target_at_steps = target.select_rows::<B>(&step_rows, &device);
+        let weighted: Vec<WeightedSamples<B>> = (0..tasks)
             .map(|task| {
                 let mut a = vec![0f32; n * steps * act];
                 for j in 0..n {
@@ -609,7 +335,7 @@ impl Agent {
         let before = self.policy.clone();
         let stepped = self.policy_optimizer.step(self.config.learning_rate, self.policy.clone(), grads);
         let (accepted, step_fraction) =
-            self.within_bounds(before, stepped, step_states_cpu, &target.select_rows::<Cpu>(&step_rows, &device));
+            self.within_bounds(before, stepped, step_states_cpu, &target.select_rows::<Inner<B>>(&step_rows, &device));
         self.policy = accepted;
         Duals::step(&mut self.duals.categorical, &m.kl_categorical);
         Duals::step(&mut self.duals.mean, &m.kl_mean);
@@ -626,11 +352,14 @@ impl Agent {
             critic_loss: critic_loss_value,
             mean_target,
             log_likelihood: m.log_likelihood,
-            temperature: self.duals.temperature.iter().map(Dual::value).collect(),
+            temperature: values(&self.duals.temperature),
             kl_e_step,
             kl_categorical: m.kl_categorical,
             kl_mean: m.kl_mean,
             kl_std: m.kl_std,
+            alpha_categorical: values(&self.duals.categorical),
+            alpha_mean: values(&self.duals.mean),
+            alpha_std: values(&self.duals.std),
             step_fraction,
         }
     }
@@ -642,14 +371,14 @@ impl Agent {
     /// past ε_Σ = 1e-5; and while the duals lag, the policy would drift past its bounds.
     fn within_bounds(
         &self,
-        before: MixturePolicy<Train>,
-        stepped: MixturePolicy<Train>,
-        states: Tensor<Cpu, 2>,
-        target: &PolicyOutput<Cpu>,
-    ) -> (MixturePolicy<Train>, f64) {
+        before: MixturePolicy<B>,
+        stepped: MixturePolicy<B>,
+        states: Tensor<Inner<B>, 2>,
+        target: &PolicyOutput<Inner<B>>,
+    ) -> (MixturePolicy<B>, f64) {
         let c = &self.config;
         let bounds = [c.epsilon_categorical, c.epsilon_mean, c.epsilon_std];
-        let fits = |policy: &MixturePolicy<Train>| {
+        let fits = |policy: &MixturePolicy<B>| {
             let kls = measured_kls(&policy.valid().forward(states.clone()), target);
             kls.iter().zip(bounds).all(|(kl, bound)| kl.iter().all(|&x| x <= bound))
         };
@@ -671,75 +400,11 @@ impl Agent {
     /// `[rows][observation]`): categorical per task, mean and std per action dimension.
     pub fn kl_from_target(&self, states: &[f32]) -> [Vec<f64>; 3] {
         let rows = states.len() / self.dims.observation.max(1);
-        let x = tensor::<Cpu, 2>(
+        let x = tensor::<Inner<B>, 2>(
             states[..rows * self.dims.observation].to_vec(),
             [rows, self.dims.observation],
-            &Default::default(),
+            &self.device,
         );
         measured_kls(&self.policy.valid().forward(x.clone()), &self.target_policy.forward(x))
-    }
-
-    /// Writes a checkpoint atomically: a temporary file beside `path`, synced, then renamed.
-    pub fn save(&self, path: &Path) -> Result<(), Error> {
-        let recorder = Bytes::default();
-        let record = |r: Result<Vec<u8>, _>| r.map_err(record_error);
-        let checkpoint = Checkpoint {
-            config: self.config.clone(),
-            dims: self.dims,
-            updates: self.updates,
-            seed: self.seed,
-            duals: self.duals.clone(),
-            policy: record(Recorder::<Train>::record(&recorder, self.policy.clone().into_record(), ()))?,
-            critic: record(Recorder::<Train>::record(&recorder, self.critic.clone().into_record(), ()))?,
-            target_policy: record(Recorder::<Cpu>::record(&recorder, self.target_policy.clone().into_record(), ()))?,
-            target_critic: record(Recorder::<Cpu>::record(&recorder, self.target_critic.clone().into_record(), ()))?,
-            policy_optimizer: record(Recorder::<Train>::record(&recorder, self.policy_optimizer.to_record(), ()))?,
-            critic_optimizer: record(Recorder::<Train>::record(&recorder, self.critic_optimizer.to_record(), ()))?,
-        };
-        let body = postcard::to_stdvec(&checkpoint).map_err(|e| Error::Usage(format!("checkpoint: {e}")))?;
-        let mut bytes = Vec::with_capacity(body.len() + 12);
-        bytes.extend_from_slice(CHECKPOINT_MAGIC);
-        bytes.extend_from_slice(&body);
-        bytes.extend_from_slice(&crc32(&body).to_le_bytes());
-        crate::report::write_atomic(path, &bytes)
-    }
-
-    /// Loads a checkpoint written by [`Agent::save`], with an empty replay.
-    pub fn load(path: &Path) -> Result<Self, Error> {
-        let bytes = std::fs::read(path)?;
-        let bad = |message: &str| Error::Format { path: path.display().to_string(), message: message.to_string() };
-        if bytes.len() < CHECKPOINT_MAGIC.len() + 4 || &bytes[..CHECKPOINT_MAGIC.len()] != CHECKPOINT_MAGIC {
-            return Err(bad("not an agent checkpoint"));
-        }
-        let body = &bytes[CHECKPOINT_MAGIC.len()..bytes.len() - 4];
-        let crc = u32::from_le_bytes(bytes[bytes.len() - 4..].try_into().map_err(|_| bad("truncated"))?);
-        if crc32(body) != crc {
-            return Err(bad("checksum mismatch: the checkpoint is damaged"));
-        }
-        let c: Checkpoint = postcard::from_bytes(body).map_err(|e| bad(&format!("unreadable: {e}")))?;
-        let mut agent = Self::new(c.config, c.dims, c.seed)?;
-        let device = Default::default();
-        let recorder = Bytes::default();
-        let load_err = |e| bad(&format!("parameters do not fit the configuration: {e}"));
-        agent.policy =
-            agent.policy.load_record(Recorder::<Train>::load(&recorder, c.policy, &device).map_err(load_err)?);
-        agent.critic =
-            agent.critic.load_record(Recorder::<Train>::load(&recorder, c.critic, &device).map_err(load_err)?);
-        agent.target_policy = agent
-            .target_policy
-            .load_record(Recorder::<Cpu>::load(&recorder, c.target_policy, &device).map_err(load_err)?);
-        agent.target_critic = agent
-            .target_critic
-            .load_record(Recorder::<Cpu>::load(&recorder, c.target_critic, &device).map_err(load_err)?);
-        agent.policy_optimizer = agent
-            .policy_optimizer
-            .load_record(Recorder::<Train>::load(&recorder, c.policy_optimizer, &device).map_err(load_err)?);
-        agent.critic_optimizer = agent
-            .critic_optimizer
-            .load_record(Recorder::<Train>::load(&recorder, c.critic_optimizer, &device).map_err(load_err)?);
-        agent.duals = c.duals;
-        agent.updates = c.updates;
-        agent.rng = SmallRng::seed_from_u64(c.seed ^ c.updates);
-        Ok(agent)
     }
 }

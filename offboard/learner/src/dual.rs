@@ -3,7 +3,7 @@
 //!
 //! Every dual in MPO has the loss `η (ε − c)` in the multiplier, with `c` the measured
 //! constraint (held fixed), or a loss whose derivative in `η` is `ε − c` (the temperature's
-//! dual, see [`crate::learner::estep`]). Gradient descent therefore raises `η` while the
+//! dual, see [`crate::estep`]). Gradient descent therefore raises `η` while the
 //! constraint is violated (`c > ε`) and lowers it while there is slack.
 
 use serde::{Deserialize, Serialize};

@@ -10,7 +10,7 @@
 //! exactly ε (nats) away from the samples' own distribution. The policy is then fitted to the
 //! weighted samples in the M-step.
 
-use crate::learner::dual::Dual;
+use crate::dual::Dual;
 
 /// The E-step's result for one batch.
 #[derive(Debug, Clone, PartialEq)]

@@ -17,12 +17,12 @@
 //!
 //! The components are shared across tasks, so their constraints are too. The loss to minimise is
 //! `−L + Σ α_α,t KL_α,t + Σ_d (α_μ,d KL_μ,d + α_Σ,d KL_Σ,d)` with the multipliers held fixed; the
-//! multipliers then move on the measured KLs ([`crate::learner::dual`]).
+//! multipliers then move on the measured KLs ([`crate::dual`]).
 
 use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, TensorData, activation};
 
-use crate::learner::nets::PolicyOutput;
+use crate::nets::PolicyOutput;
 
 const LOG_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
 
@@ -166,8 +166,8 @@ pub fn m_step<B: Backend>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learner::mixture::GaussianMixture;
-    use crate::learner::nets::Cpu;
+    use crate::backend::Cpu;
+    use crate::mixture::GaussianMixture;
 
     fn tensor3(values: &[f64], shape: [usize; 3]) -> Tensor<Cpu, 3> {
         Tensor::from_data(TensorData::new(values.to_vec(), shape).convert::<f32>(), &Default::default())

@@ -1,5 +1,4 @@
-//! The learner's networks, in burn on the flex CPU backend (the choice is measured in
-//! `offboard/benches/update_step.rs` against PyTorch):
+//! The learner's networks, in burn, generic over the backend ([`crate::backend`]):
 //!
 //! - [`Mlp`]: the paper's feed-forward stack: the first layer followed by layer normalisation and
 //!   tanh, every later layer by ELU;
@@ -15,11 +14,6 @@ use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, activation};
 use serde::{Deserialize, Serialize};
-
-/// The backend the networks run on without gradients (acting, targets, the E-step).
-pub type Cpu = burn::backend::Flex;
-/// The backend they are trained on.
-pub type Train = burn::backend::Autodiff<Cpu>;
 
 /// ELU written with `exp`: libm's scalar `expm1f` took over a quarter of an update step.
 pub fn elu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {

@@ -11,6 +11,10 @@ use std::collections::{HashMap, VecDeque};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::Error;
+use crate::config::Dims;
+use crate::policy::check_observation;
+
 /// One step as an actor saw it, scored with every task's reward.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Transition {
@@ -32,6 +36,28 @@ pub struct Transition {
     pub next_observation: Vec<f32>,
 }
 
+impl Transition {
+    /// Refuses a transition that does not fit an agent of widths `dims` learning `tasks`
+    /// tasks, or that holds a non-finite value: checked before it is logged or stored, so that
+    /// nothing unusable reaches replay or its log.
+    pub fn check(&self, dims: Dims, tasks: usize) -> Result<(), Error> {
+        check_observation(dims, &self.observation)?;
+        check_observation(dims, &self.next_observation)?;
+        let finite = self.action.iter().chain(&self.rewards).chain([&self.log_behaviour]).all(|x| x.is_finite());
+        if self.action.len() != dims.action || self.rewards.len() != tasks || !finite {
+            return Err(Error::Input(format!(
+                "episode {}: a transition needs {} finite action values, {tasks} finite rewards and a finite \
+                 behaviour log-probability (got {} and {})",
+                self.episode,
+                dims.action,
+                self.action.len(),
+                self.rewards.len()
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// A batch of `segments` segments of `length` steps, in flat row-major arrays.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SegmentBatch {
@@ -49,6 +75,29 @@ pub struct SegmentBatch {
     pub rewards: Vec<f32>,
     /// `[segments][length]`: 1 where the step ended the episode in a terminal state.
     pub terminal: Vec<bool>,
+}
+
+impl SegmentBatch {
+    /// Refuses a batch whose arrays do not match its shape, `dims` and `tasks`.
+    pub fn check(&self, dims: Dims, tasks: usize) -> Result<(), Error> {
+        let steps = self.segments * self.length;
+        let sizes = [
+            ("states", self.states.len(), self.segments * (self.length + 1) * dims.observation),
+            ("actions", self.actions.len(), steps * dims.action),
+            ("log_behaviour", self.log_behaviour.len(), steps),
+            ("rewards", self.rewards.len(), steps * tasks),
+            ("terminal", self.terminal.len(), steps),
+        ];
+        if steps == 0 {
+            return Err(Error::Input("a batch needs at least one segment of at least one step".into()));
+        }
+        match sizes.iter().find(|(_, got, want)| got != want) {
+            Some((name, got, want)) => {
+                Err(Error::Input(format!("batch {name} holds {got} values, its shape needs {want}")))
+            }
+            None => Ok(()),
+        }
+    }
 }
 
 /// Replay of whole episodes with a capacity in transitions.

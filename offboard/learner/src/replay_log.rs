@@ -16,7 +16,8 @@ use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use crate::Error;
-use crate::learner::replay::Transition;
+use crate::config::Dims;
+use crate::replay::{Replay, Transition};
 
 /// The log file's first bytes and format version.
 const MAGIC: &[u8; 8] = b"PEGRPLY1";
@@ -47,12 +48,13 @@ pub(crate) fn crc32(bytes: &[u8]) -> u32 {
 impl ReplayLog {
     /// Opens the log at `path`, creating it if absent, and reads back what it holds.
     pub fn open(path: &Path) -> Result<(Self, Recovered), Error> {
-        let mut file = OpenOptions::new().read(true).append(true).create(true).open(path)?;
+        let io = |e| Error::io(path, e);
+        let mut file = OpenOptions::new().read(true).append(true).create(true).open(path).map_err(io)?;
         let mut bytes = Vec::new();
-        file.read_to_end(&mut bytes)?;
-        let bad = |message: &str| Error::Format { path: path.display().to_string(), message: message.to_string() };
+        file.read_to_end(&mut bytes).map_err(io)?;
+        let bad = |message: &str| Error::format(path, message);
         if bytes.is_empty() {
-            file.write_all(MAGIC)?;
+            file.write_all(MAGIC).map_err(io)?;
             let log = Self { file, path: path.to_path_buf() };
             return Ok((log, Recovered { transitions: Vec::new(), discarded_bytes: 0 }));
         }
@@ -74,32 +76,76 @@ impl ReplayLog {
         }
         let discarded_bytes = (bytes.len() - at) as u64;
         if discarded_bytes > 0 {
-            file.set_len(at as u64)?;
-            file.seek(SeekFrom::End(0))?;
+            file.set_len(at as u64).map_err(io)?;
+            file.seek(SeekFrom::End(0)).map_err(io)?;
         }
         Ok((Self { file, path: path.to_path_buf() }, Recovered { transitions, discarded_bytes }))
     }
 
     /// Appends one transition as one record.
     pub fn append(&mut self, transition: &Transition) -> Result<(), Error> {
-        let payload = postcard::to_stdvec(transition).map_err(|e| Error::Usage(format!("replay record: {e}")))?;
+        let payload = postcard::to_stdvec(transition)
+            .map_err(|e| Error::format(&self.path, format!("encoding a record: {e}")))?;
         let mut record = Vec::with_capacity(payload.len() + 8);
         record.extend_from_slice(&(payload.len() as u32).to_le_bytes());
         record.extend_from_slice(&crc32(&payload).to_le_bytes());
         record.extend_from_slice(&payload);
-        self.file.write_all(&record)?;
-        Ok(())
+        self.file.write_all(&record).map_err(|e| Error::io(&self.path, e))
     }
 
     /// Forces what was appended to stable storage.
     pub fn sync(&self) -> Result<(), Error> {
-        self.file.sync_data()?;
-        Ok(())
+        self.file.sync_data().map_err(|e| Error::io(&self.path, e))
     }
 
     /// Where the log lives.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+}
+
+/// Replay with its log: the one writer of both. Each transition is checked, then logged, then
+/// inserted, so the log never holds what replay would refuse, and what replay holds survives a
+/// kill.
+#[derive(Debug)]
+pub struct LoggedReplay {
+    replay: Replay,
+    log: ReplayLog,
+    dims: Dims,
+    tasks: usize,
+}
+
+impl LoggedReplay {
+    /// Opens (or creates) the log at `path` and restores what it holds into a replay of
+    /// `capacity` transitions; an episode the log holds only part of is closed where it stops.
+    /// Refuses a log with a transition that does not fit `dims` and `tasks`.
+    pub fn open(path: &Path, capacity: usize, dims: Dims, tasks: usize) -> Result<(Self, u64), Error> {
+        let (log, recovered) = ReplayLog::open(path)?;
+        let mut replay = Replay::new(capacity);
+        for (i, t) in recovered.transitions.into_iter().enumerate() {
+            t.check(dims, tasks).map_err(|e| Error::format(path, format!("record {i}: {e}")))?;
+            replay.push(t);
+        }
+        replay.close_open();
+        Ok((Self { replay, log, dims, tasks }, recovered.discarded_bytes))
+    }
+
+    /// Checks `transition`, logs it, then stores it.
+    pub fn insert(&mut self, transition: Transition) -> Result<(), Error> {
+        transition.check(self.dims, self.tasks)?;
+        self.log.append(&transition)?;
+        self.replay.push(transition);
+        Ok(())
+    }
+
+    /// The replay, for sampling.
+    pub fn replay(&self) -> &Replay {
+        &self.replay
+    }
+
+    /// Forces the log to stable storage.
+    pub fn sync(&self) -> Result<(), Error> {
+        self.log.sync()
     }
 }
 

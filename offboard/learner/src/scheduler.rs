@@ -25,14 +25,15 @@ pub struct SchedulerConfig {
     pub uniform: bool,
 }
 
-impl Default for SchedulerConfig {
-    fn default() -> Self {
-        Self { tasks: crate::rewards::TASKS, segments: 3, temperature: 0.1, uniform: false }
+impl SchedulerConfig {
+    /// SAC-Q over `tasks` tasks with the paper's three intentions per episode.
+    pub fn sac_q(tasks: usize) -> Self {
+        Self { tasks, segments: 3, temperature: 0.1, uniform: false }
     }
 }
 
 /// A SAC-Q (or SAC-U) scheduler.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Scheduler {
     config: SchedulerConfig,
     /// `prefix → per task (mean return, visits)`.
@@ -132,13 +133,18 @@ impl Scheduler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rewards::Task;
     use rand::SeedableRng;
+
+    /// The cell's seven tasks, as the schedulers see them: indices.
+    const TASKS: usize = 7;
+    const REACH: usize = 0;
+    const GRASP: usize = 2;
+    const INSERT: usize = 6;
 
     /// A synthetic bandit: the main task pays in the second segment after reach then grasp, and
     /// most in the third if insert follows them.
     fn main_returns(sequence: &[usize]) -> Vec<f64> {
-        let (reach, grasp, insert) = (Task::Reach.index(), Task::Grasp.index(), Task::Insert.index());
+        let (reach, grasp, insert) = (REACH, GRASP, INSERT);
         let prepared = sequence[0] == reach && sequence[1] == grasp;
         vec![0.0, if prepared { 1.0 } else { 0.0 }, if prepared && sequence[2] == insert { 2.0 } else { 0.0 }]
     }
@@ -164,19 +170,19 @@ mod tests {
 
     #[test]
     fn sac_q_comes_to_prefer_the_sequence_with_the_higher_main_return() {
-        let (q, q_return) = train(SchedulerConfig::default(), 4000);
-        let (reach, grasp, insert) = (Task::Reach.index(), Task::Grasp.index(), Task::Insert.index());
+        let (q, q_return) = train(SchedulerConfig::sac_q(TASKS), 4000);
+        let (reach, grasp, insert) = (REACH, GRASP, INSERT);
         assert_eq!(q.greedy(&[]), reach);
         assert_eq!(q.greedy(&[reach]), grasp);
         assert_eq!(q.greedy(&[reach, grasp]), insert);
         assert!(q.probabilities(&[reach, grasp])[insert] > 0.9);
-        let (_, u_return) = train(SchedulerConfig { uniform: true, ..SchedulerConfig::default() }, 4000);
+        let (_, u_return) = train(SchedulerConfig { uniform: true, ..SchedulerConfig::sac_q(TASKS) }, 4000);
         assert!(q_return > 5.0 * u_return, "SAC-Q {q_return} vs SAC-U {u_return}");
     }
 
     #[test]
     fn sac_u_is_uniform_and_bad_episodes_are_ignored() {
-        let mut u = Scheduler::new(SchedulerConfig { uniform: true, ..SchedulerConfig::default() });
+        let mut u = Scheduler::new(SchedulerConfig { uniform: true, ..SchedulerConfig::sac_q(TASKS) });
         assert!(u.probabilities(&[]).iter().all(|p| (p - 1.0 / 7.0).abs() < 1e-12));
         u.update(&[99, 0, 0], &[1.0, 1.0, 1.0]);
         u.update(&[0, 0, 0], &[f64::NAN, 1.0, 1.0]);

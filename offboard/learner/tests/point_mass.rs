@@ -4,10 +4,11 @@
 //! "go up". Reaching it from the start takes at least 10 full-speed steps of the 40; a random walk's
 //! spread over 40 steps is about 0.36 per axis, so a random policy almost never gets there.
 
-use offboard::learner::agent::{ActMode, Agent, Dims, LearnerConfig};
-use offboard::learner::nets::{CriticNetConfig, PolicyNetConfig};
-use offboard::learner::replay::Transition;
-use offboard::learner::scheduler::{Scheduler, SchedulerConfig};
+use learner::backend::CpuTrain;
+use learner::nets::{CriticNetConfig, PolicyNetConfig};
+use learner::replay::{Replay, Transition};
+use learner::scheduler::{Scheduler, SchedulerConfig};
+use learner::{ActMode, Agent, Dims, LearnerConfig, PolicySnapshot, UpdateMetrics};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
@@ -51,12 +52,41 @@ fn small_config() -> LearnerConfig {
         target_period: 100,
         min_replay: 400,
         replay_capacity: 100_000,
-        ..LearnerConfig::default()
+        ..LearnerConfig::sacx(TASKS)
+    }
+}
+
+/// An agent with the replay it learns from, as a training loop holds them.
+struct Learning {
+    agent: Agent<CpuTrain>,
+    replay: Replay,
+    rng: SmallRng,
+}
+
+impl Learning {
+    fn new(config: LearnerConfig, seed: u64) -> Self {
+        let replay = Replay::new(config.replay_capacity);
+        Self { agent: Agent::new(config, DIMS, seed).unwrap(), replay, rng: SmallRng::seed_from_u64(seed + 1000) }
+    }
+
+    fn observe(&mut self, transition: Transition) {
+        transition.check(DIMS, TASKS).unwrap();
+        self.replay.push(transition);
+    }
+
+    /// One update, once replay holds `min_replay` transitions.
+    fn update(&mut self) -> Option<UpdateMetrics> {
+        let c = self.agent.config();
+        if self.replay.len() < c.min_replay {
+            return None;
+        }
+        let batch = self.replay.sample(c.batch_segments, c.segment_length, &mut self.rng)?;
+        Some(self.agent.update(&batch).unwrap())
     }
 }
 
 /// Random-policy episodes, to fill a replay.
-fn random_episodes(agent: &mut Agent, episodes: u64, rng: &mut SmallRng) {
+fn random_episodes(agent: &mut Learning, episodes: u64, rng: &mut SmallRng) {
     for episode in 0..episodes {
         let mut p = start(rng);
         for t in 0..STEPS {
@@ -73,7 +103,7 @@ fn random_episodes(agent: &mut Agent, episodes: u64, rng: &mut SmallRng) {
                 last: t + 1 == STEPS,
                 next_observation: next.to_vec(),
             };
-            agent.observe(transition).unwrap();
+            agent.observe(transition);
             p = next;
         }
     }
@@ -82,7 +112,7 @@ fn random_episodes(agent: &mut Agent, episodes: u64, rng: &mut SmallRng) {
 /// Runs one episode with the agent acting (sampled) under the scheduler's intentions, storing
 /// every transition and updating once per step; the scheduler learns from the main task's
 /// return in each segment.
-fn train_episode(agent: &mut Agent, scheduler: &mut Scheduler, episode: u64, rng: &mut SmallRng) {
+fn train_episode(agent: &mut Learning, scheduler: &mut Scheduler, episode: u64, rng: &mut SmallRng) {
     let mut p = start(rng);
     let mut sequence = Vec::new();
     let mut segment_returns = vec![0.0; SEGMENTS];
@@ -91,22 +121,20 @@ fn train_episode(agent: &mut Agent, scheduler: &mut Scheduler, episode: u64, rng
         if sequence.len() == segment {
             sequence.push(scheduler.choose(&sequence, rng));
         }
-        let acted = agent.act(&p, sequence[segment], ActMode::Sample).unwrap();
+        let acted = agent.agent.act(&p, sequence[segment], ActMode::Sample).unwrap();
         let next = step(p, &acted.action);
         let r = rewards(next);
         segment_returns[segment] += r[GOAL] as f64;
-        agent
-            .observe(Transition {
-                episode,
-                observation: p.to_vec(),
-                action: acted.action,
-                log_behaviour: acted.log_prob,
-                rewards: r,
-                terminal: false,
-                last: t + 1 == STEPS,
-                next_observation: next.to_vec(),
-            })
-            .unwrap();
+        agent.observe(Transition {
+            episode,
+            observation: p.to_vec(),
+            action: acted.action,
+            log_behaviour: acted.log_prob,
+            rewards: r,
+            terminal: false,
+            last: t + 1 == STEPS,
+            next_observation: next.to_vec(),
+        });
         agent.update();
         p = next;
     }
@@ -129,9 +157,8 @@ fn successes(episodes: u64, mut policy: impl FnMut([f32; 2]) -> Vec<f32>) -> usi
 
 #[test]
 fn sac_x_with_rhpo_learns_to_reach_the_goal_and_a_random_policy_does_not() {
-    let mut agent = Agent::new(small_config(), DIMS, 3).unwrap();
-    let mut scheduler =
-        Scheduler::new(SchedulerConfig { tasks: TASKS, segments: SEGMENTS, ..SchedulerConfig::default() });
+    let mut agent = Learning::new(small_config(), 3);
+    let mut scheduler = Scheduler::new(SchedulerConfig { segments: SEGMENTS, ..SchedulerConfig::sac_q(TASKS) });
     let mut rng = SmallRng::seed_from_u64(4);
     let mut random_rng = SmallRng::seed_from_u64(5);
     let random = successes(20, |_| vec![random_rng.random_range(-1.0..1.0), random_rng.random_range(-1.0..1.0)]);
@@ -140,13 +167,13 @@ fn sac_x_with_rhpo_learns_to_reach_the_goal_and_a_random_policy_does_not() {
     for episode in 0..150 {
         train_episode(&mut agent, &mut scheduler, episode, &mut rng);
         if episode % 10 == 9 {
-            let snapshot = agent.snapshot();
+            let snapshot = agent.agent.snapshot().unwrap();
             let mut unused = SmallRng::seed_from_u64(0);
             learned = successes(20, |p| snapshot.act(&p, GOAL, ActMode::Mean, &mut unused).unwrap().action);
             eprintln!(
                 "episode {}: {learned}/20 reach the goal, {} updates, {:?}",
                 episode + 1,
-                agent.updates(),
+                agent.agent.updates(),
                 t0.elapsed()
             );
 
@@ -165,15 +192,15 @@ fn m_step_updates_keep_the_kls_within_one_and_a_half_times_their_bounds() {
     // The paper's learning rate and bounds, on random-policy data with dense rewards.
     let config = LearnerConfig { learning_rate: 3e-4, ..small_config() };
     let bounds = [config.epsilon_categorical, config.epsilon_mean, config.epsilon_std];
-    let mut agent = Agent::new(config, DIMS, 8).unwrap();
+    let mut agent = Learning::new(config, 8);
     let mut rng = SmallRng::seed_from_u64(9);
     random_episodes(&mut agent, 20, &mut rng);
     // KLs are expectations over the states the policy is trained on: probe replay's states.
-    let probe: Vec<f32> = agent.replay().transitions().step_by(3).flat_map(|t| t.observation).collect();
+    let probe: Vec<f32> = agent.replay.transitions().step_by(3).flat_map(|t| t.observation).collect();
     let mut peak = [0.0f64; 3];
     for update in 0..500 {
         agent.update().expect("replay is full enough");
-        let measured = agent.kl_from_target(&probe);
+        let measured = agent.agent.kl_from_target(&probe);
         for (i, name) in ["categorical", "mean", "std"].iter().enumerate() {
             let ratio = measured[i].iter().fold(0.0f64, |m, &x| m.max(x)) / bounds[i];
             assert!(ratio <= 1.5, "update {update}: {name} KL {:?} is {ratio:.2} × its bound", measured[i]);
@@ -187,47 +214,59 @@ fn m_step_updates_keep_the_kls_within_one_and_a_half_times_their_bounds() {
 
 #[test]
 fn a_saved_and_loaded_checkpoint_acts_identically() {
-    let mut agent = Agent::new(small_config(), DIMS, 11).unwrap();
+    let mut learning = Learning::new(small_config(), 11);
     let mut rng = SmallRng::seed_from_u64(12);
-    random_episodes(&mut agent, 12, &mut rng);
+    random_episodes(&mut learning, 12, &mut rng);
     for _ in 0..20 {
-        agent.update().unwrap();
+        learning.update().unwrap();
     }
-    let dir = std::env::temp_dir().join(format!("peg-checkpoint-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("agent.ckpt");
-    agent.save(&path).unwrap();
-    let loaded = Agent::load(&path).unwrap();
+    let agent = learning.agent;
+    let bytes = agent.to_bytes().unwrap();
+    let loaded = Agent::<CpuTrain>::from_bytes(&bytes).unwrap();
     assert_eq!(loaded.updates(), 20);
-    let (a, b) = (agent.snapshot(), loaded.snapshot());
+    let (a, b) = (agent.snapshot().unwrap(), loaded.snapshot().unwrap());
     for i in 0..20 {
         let obs = [(i as f32 / 10.0) - 1.0, 0.5 - (i as f32 / 20.0)];
         for task in 0..TASKS {
-            let mean = |s: &offboard::learner::agent::PolicySnapshot| {
-                s.act(&obs, task, ActMode::Mean, &mut SmallRng::seed_from_u64(0)).unwrap()
-            };
+            let mean = |s: &PolicySnapshot| s.act(&obs, task, ActMode::Mean, &mut SmallRng::seed_from_u64(0)).unwrap();
             assert_eq!(mean(&a), mean(&b), "mean action differs after loading");
-            let sample = |s: &offboard::learner::agent::PolicySnapshot| {
-                s.act(&obs, task, ActMode::Sample, &mut SmallRng::seed_from_u64(i)).unwrap()
-            };
+            let sample =
+                |s: &PolicySnapshot| s.act(&obs, task, ActMode::Sample, &mut SmallRng::seed_from_u64(i)).unwrap();
             assert_eq!(sample(&a), sample(&b), "sampled action differs after loading");
         }
     }
     // A damaged checkpoint is refused with a clear error, not loaded or panicked on.
-    let mut bytes = std::fs::read(&path).unwrap();
-    let middle = bytes.len() / 2;
-    bytes[middle] ^= 0x40;
-    std::fs::write(&path, &bytes).unwrap();
-    let err = Agent::load(&path).err().expect("a damaged checkpoint loaded");
-    assert!(err.to_string().contains("checksum"), "{err}");
-    std::fs::write(&path, &bytes[..100]).unwrap();
-    assert!(Agent::load(&path).is_err());
-    std::fs::remove_dir_all(&dir).unwrap();
+    let mut damaged = bytes.clone();
+    let middle = damaged.len() / 2;
+    damaged[middle] ^= 0x40;
+    let load = |b: &[u8]| Agent::<CpuTrain>::from_bytes(b).err().expect("a bad checkpoint loaded").to_string();
+    assert!(load(&damaged).contains("checksum"), "{}", load(&damaged));
+    for cut in [0, 5, 8, 12, 100, bytes.len() - 1] {
+        assert!(!load(&bytes[..cut]).is_empty());
+    }
+    // Another version of the format says so.
+    let mut newer = bytes.clone();
+    newer[7] = b'9';
+    assert!(load(&newer).contains("a newer checkpoint format (version 9)"), "{}", load(&newer));
+}
+
+/// A checkpoint written before the learner became its own crate (by `Agent::save` of the
+/// `offboard::learner` of that time, for a 2-task agent on 3-wide observations and 2-wide
+/// actions) still loads and acts.
+#[test]
+fn a_checkpoint_from_before_the_split_loads() {
+    let bytes = include_bytes!("data/agent-v1-before-split.ckpt");
+    let agent = Agent::<CpuTrain>::from_bytes(bytes).unwrap();
+    assert_eq!((agent.config().tasks, agent.dims()), (2, Dims { observation: 3, action: 2 }));
+    let acted = agent.snapshot().unwrap().act(&[0.1, -0.2, 0.3], 1, ActMode::Mean, &mut SmallRng::seed_from_u64(0));
+    assert!(acted.unwrap().action.iter().all(|a| a.is_finite()));
+    // What it holds is what it writes back.
+    assert_eq!(agent.to_bytes().unwrap(), bytes);
 }
 
 #[test]
 fn bad_input_is_refused_with_an_error() {
-    let mut agent = Agent::new(small_config(), DIMS, 1).unwrap();
+    let mut agent = Agent::<CpuTrain>::new(small_config(), DIMS, 1).unwrap();
     assert!(agent.act(&[0.0], 0, ActMode::Mean).is_err(), "wrong observation width");
     assert!(agent.act(&[f32::NAN, 0.0], 0, ActMode::Mean).is_err(), "non-finite observation");
     assert!(agent.act(&[0.0, 0.0], TASKS, ActMode::Mean).is_err(), "no such task");
@@ -241,7 +280,15 @@ fn bad_input_is_refused_with_an_error() {
         last: true,
         next_observation: vec![0.0, 0.0],
     };
-    assert!(agent.observe(transition).is_err(), "wrong action width");
-    assert!(agent.update().is_none(), "updated on an empty replay");
-    assert!(Agent::new(LearnerConfig { action_samples: 0, ..small_config() }, DIMS, 1).is_err());
+    assert!(transition.check(DIMS, TASKS).is_err(), "wrong action width");
+    let nan = Transition { action: vec![0.0, f32::NAN], ..transition.clone() };
+    assert!(nan.check(DIMS, TASKS).is_err(), "non-finite action");
+    let good = Transition { action: vec![0.0, 0.0], ..transition };
+    good.check(DIMS, TASKS).unwrap();
+    let mut replay = Replay::new(10);
+    replay.push(good);
+    let mut batch = replay.sample(1, 1, &mut SmallRng::seed_from_u64(0)).unwrap();
+    batch.rewards.pop();
+    assert!(agent.update(&batch).is_err(), "updated on a batch missing a reward");
+    assert!(Agent::<CpuTrain>::new(LearnerConfig { action_samples: 0, ..small_config() }, DIMS, 1).is_err());
 }

@@ -30,7 +30,8 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained agent: the policy's mean on the main task, with its flips.
     Eval(EvalArgs),
-    /// Draw a training run's figures (rewards.png, intentions.png) from its metrics.csv.
+    /// Draw a training run's figures: rewards.png and intentions.png from its metrics.csv,
+    /// updates.png from its updates.csv.
     Plot {
         /// A `peg train` run directory.
         #[arg(long)]
@@ -66,6 +67,33 @@ impl From<Orientation> for OrientationRequest {
     }
 }
 
+/// How episodes are set up: shared by `run`, `train` and `eval`. (`--episodes` and `--out` are
+/// each command's own: their defaults differ.)
+#[derive(Args)]
+struct EpisodeArgs {
+    /// Seed of the first episode; episode i uses seed + i.
+    #[arg(long, default_value_t = 1)]
+    seed: u32,
+    /// Initial tip orientation.
+    #[arg(long, value_enum, default_value = "random")]
+    orientation: Orientation,
+    /// Ticks per episode (20 per second).
+    #[arg(long, default_value_t = 600)]
+    episode_ticks: u32,
+}
+
+impl EpisodeArgs {
+    /// The cell, controller and link with these episodes' length.
+    fn rig(&self) -> Result<RigConfig, Error> {
+        if self.episode_ticks == 0 {
+            return Err(Error::Usage("--episode-ticks must be at least 1".into()));
+        }
+        let mut rig = RigConfig::default();
+        rig.controller.episode_ticks = self.episode_ticks;
+        Ok(rig)
+    }
+}
+
 #[derive(Args)]
 struct RunArgs {
     /// Which policy drives the robot.
@@ -74,12 +102,8 @@ struct RunArgs {
     /// Number of episodes.
     #[arg(long, default_value_t = 10)]
     episodes: u32,
-    /// Seed of the first episode; episode i uses seed + i.
-    #[arg(long, default_value_t = 1)]
-    seed: u32,
-    /// Initial tip orientation.
-    #[arg(long, value_enum, default_value = "random")]
-    orientation: Orientation,
+    #[command(flatten)]
+    episode: EpisodeArgs,
     /// 20 Hz on the wall clock (deadlines and watchdog live) instead of lockstep.
     #[arg(long)]
     realtime: bool,
@@ -128,15 +152,17 @@ struct TrainArgs {
     /// Continue the run in --out from its last checkpoint, with all of its replay.
     #[arg(long)]
     resume: bool,
-    /// Seed of the run; episode i resets the cell with seed + i.
-    #[arg(long, default_value_t = 1)]
-    seed: u32,
+    #[command(flatten)]
+    episode: EpisodeArgs,
     /// Learner updates per environment step (actors wait for the learner to keep it).
     #[arg(long, default_value_t = 0.05)]
     updates_per_step: f64,
     /// Episodes between checkpoints.
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u32,
+    /// Updates between rows of OUT/updates.csv (losses, temperatures, KLs, multipliers).
+    #[arg(long, default_value_t = 10)]
+    update_metrics_every: u64,
     /// Scripted-expert episodes put into replay before learning.
     #[arg(long, default_value_t = 0)]
     seed_expert_episodes: u32,
@@ -149,9 +175,6 @@ struct TrainArgs {
     /// Replay segments per batch (default: the learner's, 128 of 4 steps).
     #[arg(long)]
     batch_segments: Option<usize>,
-    /// Ticks per episode.
-    #[arg(long, default_value_t = 600)]
-    episode_ticks: u32,
 }
 
 #[derive(Args)]
@@ -162,18 +185,11 @@ struct EvalArgs {
     /// Number of episodes.
     #[arg(long, default_value_t = 10)]
     episodes: u32,
-    /// Initial tip orientation.
-    #[arg(long, value_enum, default_value = "random")]
-    orientation: Orientation,
-    /// Seed of the first episode; episode i uses seed + i.
-    #[arg(long, default_value_t = 1)]
-    seed: u32,
+    #[command(flatten)]
+    episode: EpisodeArgs,
     /// Output directory for episodes.jsonl, summary.json and flips.json.
     #[arg(long, default_value = "runs/eval")]
     out: PathBuf,
-    /// Ticks per episode.
-    #[arg(long, default_value_t = 600)]
-    episode_ticks: u32,
 }
 
 fn main() -> ExitCode {
@@ -210,7 +226,7 @@ fn run(args: RunArgs) -> Result<(), Error> {
     let config = RigConfig {
         link: args.link,
         clock: if args.realtime { Clock::Realtime } else { Clock::Lockstep },
-        ..RigConfig::default()
+        ..args.episode.rig()?
     };
     if args.realtime && args.frames.is_some() {
         return Err(Error::Usage("--frames draws lockstep runs only".into()));
@@ -218,8 +234,8 @@ fn run(args: RunArgs) -> Result<(), Error> {
     let requests: Vec<EpisodeRequest> = (0..args.episodes)
         .map(|i| EpisodeRequest {
             episode: i + 1,
-            seed: args.seed.wrapping_add(i),
-            orientation: args.orientation.into(),
+            seed: args.episode.seed.wrapping_add(i),
+            orientation: args.episode.orientation.into(),
             stop_on_success: !args.full_episodes,
             record: args.record,
         })
@@ -299,12 +315,14 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     let mut config = TrainConfig::new(algorithm, args.episodes, args.out);
     config.actors = args.actors;
     config.resume = args.resume;
-    config.seed = args.seed;
+    config.seed = args.episode.seed;
+    config.orientation = args.episode.orientation.into();
+    config.rig = args.episode.rig()?;
     config.updates_per_step = args.updates_per_step;
     config.checkpoint_every = args.checkpoint_every;
+    config.update_metrics_every = args.update_metrics_every;
     config.seed_expert_episodes = args.seed_expert_episodes;
     config.reload_replay = args.reload_replay;
-    config.rig.controller.episode_ticks = args.episode_ticks;
     if let Some(n) = args.min_replay {
         config.learner.min_replay = n;
     }
@@ -338,15 +356,13 @@ fn train(args: TrainArgs) -> Result<(), Error> {
 }
 
 fn eval(args: EvalArgs) -> Result<(), Error> {
-    let mut rig = RigConfig::default();
-    rig.controller.episode_ticks = args.episode_ticks;
     let config = offboard::evaluate::EvalConfig {
         checkpoint: args.checkpoint,
         episodes: args.episodes,
-        orientation: args.orientation.into(),
-        seed: args.seed,
+        orientation: args.episode.orientation.into(),
+        seed: args.episode.seed,
         out: args.out,
-        rig,
+        rig: args.episode.rig()?,
     };
     let bar = ProgressBar::new(u64::from(args.episodes));
     let progress = bar.clone();

@@ -1,0 +1,128 @@
+//! The learner's configuration and the widths of what the environment gives and takes.
+
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+use crate::nets::{CriticNetConfig, PolicyNetConfig};
+
+/// Everything that shapes the learner; the defaults are the paper's SAC-X + RHPO.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// Tasks the critic and the policy's categorical heads serve (SAC-X: six intentions + insert).
+    pub tasks: usize,
+    /// Policy network.
+    pub policy: PolicyNetConfig,
+    /// Critic network.
+    pub critic: CriticNetConfig,
+    /// Actions sampled per state in the E-step (N).
+    pub action_samples: usize,
+    /// Discount γ.
+    pub discount: f64,
+    /// Retrace's λ.
+    pub retrace_lambda: f64,
+    /// Segments per batch.
+    pub batch_segments: usize,
+    /// Steps per segment (the Retrace horizon); a batch holds `batch_segments × segment_length`
+    /// transitions.
+    pub segment_length: usize,
+    /// Adam's learning rate for both networks.
+    pub learning_rate: f64,
+    /// Adam's learning rate for the dual variables.
+    pub dual_learning_rate: f64,
+    /// E-step KL bound ε.
+    pub epsilon: f64,
+    /// Bound on the means' KL per action dimension, ε_μ.
+    pub epsilon_mean: f64,
+    /// Bound on the standard deviations' KL per action dimension, ε_Σ.
+    pub epsilon_std: f64,
+    /// Bound on each task's categorical KL, ε_α (RHPO; the paper does not state it).
+    pub epsilon_categorical: f64,
+    /// Starting temperature η.
+    pub initial_temperature: f64,
+    /// Starting multiplier on the means' KL.
+    pub initial_alpha_mean: f64,
+    /// Starting multiplier on the standard deviations' KL.
+    pub initial_alpha_std: f64,
+    /// Starting multiplier on the categorical's KL.
+    pub initial_alpha_categorical: f64,
+    /// Updates between hard target-network updates.
+    pub target_period: u64,
+    /// Replay capacity in transitions.
+    pub replay_capacity: usize,
+    /// Transitions in replay before updates start.
+    pub min_replay: usize,
+}
+
+impl LearnerConfig {
+    /// The paper's SAC-X + RHPO for `tasks` tasks (the intentions and the main task): 400-200
+    /// policy with 3 components, 400-400 critic with a head of 300 per task, target period 500.
+    pub fn sacx(tasks: usize) -> Self {
+        Self {
+            tasks,
+            policy: PolicyNetConfig::default(),
+            critic: CriticNetConfig::default(),
+            action_samples: 20,
+            discount: 0.99,
+            retrace_lambda: 1.0,
+            batch_segments: 128,
+            segment_length: 4,
+            learning_rate: 3e-4,
+            dual_learning_rate: 1e-2,
+            epsilon: 0.1,
+            epsilon_mean: 0.005,
+            epsilon_std: 1e-5,
+            epsilon_categorical: 1e-3,
+            initial_temperature: 1.0,
+            initial_alpha_mean: 10.0,
+            initial_alpha_std: 1000.0,
+            initial_alpha_categorical: 10.0,
+            target_period: 500,
+            replay_capacity: 1_000_000 * tasks,
+            min_replay: 2_000,
+        }
+    }
+
+    /// The paper's MPO baseline: one task (the shaped reward), one Gaussian, 256-256 networks,
+    /// target period 200, replay 2e6.
+    pub fn mpo() -> Self {
+        Self {
+            tasks: 1,
+            policy: PolicyNetConfig::mpo(),
+            critic: CriticNetConfig::mpo(),
+            target_period: 200,
+            replay_capacity: 2_000_000,
+            ..Self::sacx(1)
+        }
+    }
+
+    /// Refuses a configuration that cannot train on `dims`.
+    pub fn validate(&self, dims: Dims) -> Result<(), Error> {
+        let positive = [
+            ("tasks", self.tasks),
+            ("action_samples", self.action_samples),
+            ("batch_segments", self.batch_segments),
+            ("segment_length", self.segment_length),
+            ("policy.components", self.policy.components),
+            ("observation width", dims.observation),
+            ("action width", dims.action),
+        ];
+        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(Error::Config(format!("{name} must be at least 1")));
+        }
+        let bounds = [self.epsilon, self.epsilon_mean, self.epsilon_std, self.epsilon_categorical, self.learning_rate];
+        if !bounds.iter().all(|b| b.is_finite() && *b > 0.0) || !(0.0..=1.0).contains(&self.discount) {
+            return Err(Error::Config("bounds and learning rates must be positive, the discount in [0, 1]".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Widths of what the environment gives and takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Dims {
+    /// Observation stack width.
+    pub observation: usize,
+    /// Action dimensions (each in [−1, 1]).
+    pub action: usize,
+}

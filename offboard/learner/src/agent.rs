@@ -34,6 +34,7 @@ use crate::Error;
 use crate::config::{Dims, LearnerConfig};
 use crate::dual::Dual;
 use crate::estep::e_step_and_update;
+use crate::host::{HostCritic, Scratch};
 use crate::mstep::{Multipliers, WeightedSamples, m_step, measured_kls};
 use crate::nets::{MixturePolicy, MultiHeadCritic, PolicyOutput, interpolate};
 use crate::policy::{ActMode, Acted, HostPolicy, PolicySnapshot, act, host, tensor};
@@ -123,6 +124,10 @@ pub struct Agent<B: AutodiffBackend> {
     pub(crate) critic: MultiHeadCritic<B>,
     pub(crate) target_policy: MixturePolicy<Inner<B>>,
     pub(crate) target_critic: MultiHeadCritic<Inner<B>>,
+    /// The target critic's parameters on the host, for the E-step's rows ([`crate::host`]).
+    pub(crate) host_critic: HostCritic,
+    /// The host path's buffers, kept across updates.
+    pub(crate) scratch: Scratch,
     pub(crate) policy_optimizer: PolicyOptimizer<B>,
     pub(crate) critic_optimizer: CriticOptimizer<B>,
     pub(crate) duals: Duals,
@@ -149,6 +154,8 @@ impl<B: AutodiffBackend> Agent<B> {
         let critic = MultiHeadCritic::new(&config.critic, dims.observation, dims.action, config.tasks, &device);
         Ok(Self {
             target_policy: policy.valid(),
+            host_critic: critic.valid().to_host(dims.observation)?,
+            scratch: Scratch::default(),
             target_critic: critic.valid(),
             policy,
             critic,
@@ -187,6 +194,15 @@ impl<B: AutodiffBackend> Agent<B> {
     /// An action from the online policy (see [`PolicySnapshot::act`]).
     pub fn act(&mut self, observation: &[f32], task: usize, mode: ActMode) -> Result<Acted, Error> {
         act(&self.policy.valid(), self.dims, observation, task, mode, &mut self.rng, &self.device)
+    }
+
+    /// Sets the target critic, and its host copy with it.
+    pub(crate) fn set_target_critic(&mut self, critic: MultiHeadCritic<Inner<B>>) {
+        // The same shape as the critic the agent was made with, which had a host copy.
+        if let Ok(host) = critic.to_host(self.dims.observation) {
+            self.host_critic = host;
+        }
+        self.target_critic = critic;
     }
 
     /// One learner update on `batch` (from [`crate::replay::Replay::sample`] with this agent's
@@ -237,13 +253,14 @@ impl<B: AutodiffBackend> Agent<B> {
                     target.mixture(row, task).map_or(f64::NEG_INFINITY, |m| m.log_prob(&taken));
             }
         }
-        let features = self.target_critic.features(
-            states.clone().repeat_dim(0, tasks * n),
-            tensor(samples.clone(), [tasks * n * all_rows, act], &device),
-        );
-        let block = n * all_rows;
+        // Scored on the host path: the first layer's state part once for all tasks and samples.
+        let block = n * all_rows * act;
+        self.host_critic.state_part(&batch.states, all_rows, &mut self.scratch);
         let q_samples: Vec<Vec<f32>> = (0..tasks)
-            .map(|t| host(self.target_critic.head(t, features.clone().narrow(0, t * block, block))))
+            .map(|t| {
+                let actions = &samples[t * block..][..block];
+                self.host_critic.q_from_state_part(t, actions, all_rows, n, &mut self.scratch).to_vec()
+            })
             .collect();
         let step_states = host(states.clone())
             .chunks(obs)
@@ -345,7 +362,7 @@ impl<B: AutodiffBackend> Agent<B> {
         self.updates += 1;
         if self.updates.is_multiple_of(self.config.target_period.max(1)) {
             self.target_policy = self.policy.valid();
-            self.target_critic = self.critic.valid();
+            self.set_target_critic(self.critic.valid());
         }
         UpdateMetrics {
             updates: self.updates,

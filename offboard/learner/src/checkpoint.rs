@@ -100,7 +100,8 @@ impl<B: AutodiffBackend> Agent<B> {
         agent.policy = load_bytes(agent.policy, c.policy, &device)?;
         agent.critic = load_bytes(agent.critic, c.critic, &device)?;
         agent.target_policy = load_bytes(agent.target_policy, c.target_policy, &device)?;
-        agent.target_critic = load_bytes(agent.target_critic, c.target_critic, &device)?;
+        let target_critic = load_bytes(agent.target_critic.clone(), c.target_critic, &device)?;
+        agent.set_target_critic(target_critic);
         let recorder = Bytes::default();
         let load_error = |e| bad(format!("the optimiser's state does not fit the configuration: {e}"));
         agent.policy_optimizer = agent

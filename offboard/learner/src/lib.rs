@@ -21,6 +21,7 @@
 //!
 //! - [`backend`]: the backends, and the one this build trains on;
 //! - [`nets`]: the policy and critic networks;
+//! - [`host`]: a no-grad path for the target critic's many E-step rows, straight to gemm;
 //! - [`mstep`]: the M-step's decoupled loss and KLs;
 //! - [`policy`]: acting, and the policy published to actors;
 //! - [`agent`]: the agent the training loop updates;
@@ -33,6 +34,7 @@ pub mod config;
 pub mod dual;
 mod error;
 pub mod estep;
+pub mod host;
 pub mod mixture;
 pub mod mstep;
 pub mod nets;

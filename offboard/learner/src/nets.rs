@@ -11,6 +11,10 @@ use std::collections::HashMap;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+
+use crate::Error;
+use crate::host::{HostCritic, HostLayerNorm, HostLinear};
+use crate::policy::host as values;
 use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, activation};
 use serde::{Deserialize, Serialize};
@@ -43,7 +47,7 @@ impl<B: Backend> Mlp<B> {
             fan_in = width;
         }
         let norm = match (normalised, widths.first()) {
-            (true, Some(&width)) => Some(LayerNormConfig::new(width).init(device)),
+            (true, Some(&width)) => Some(LayerNormConfig::new(width).with_epsilon(LAYER_NORM_EPSILON).init(device)),
             _ => None,
         };
         Self { layers, norm }
@@ -64,6 +68,23 @@ impl<B: Backend> Mlp<B> {
             };
         }
         x
+    }
+}
+
+/// Layer normalisation's ε (burn's default, named so the host path uses the same).
+const LAYER_NORM_EPSILON: f64 = 1e-5;
+
+/// A linear layer's parameters on the host (a layer without bias gets zeros).
+fn host_linear<B: Backend>(layer: &Linear<B>) -> HostLinear {
+    let outputs = layer.weight.dims()[1];
+    let bias = layer.bias.as_ref().map_or_else(|| vec![0.0; outputs], |b| values(b.val()));
+    HostLinear { weight: values(layer.weight.val()), bias }
+}
+
+impl<B: Backend> Mlp<B> {
+    /// The layers' parameters on the host.
+    fn host_layers(&self) -> Vec<HostLinear> {
+        self.layers.iter().map(host_linear).collect()
     }
 }
 
@@ -266,14 +287,24 @@ impl<B: Backend> MultiHeadCritic<B> {
 
     /// The shared features of `[rows, observation]` states and `[rows, action]` actions
     /// (actions are clipped to the box, as the cell clips them).
-    pub fn features(&self, states: Tensor<B, 2>, actions: Tensor<B, 2>) -> Tensor<B, 2> {
+    fn features(&self, states: Tensor<B, 2>, actions: Tensor<B, 2>) -> Tensor<B, 2> {
         self.torso.forward(Tensor::cat(vec![states, actions.clamp(-1.0, 1.0)], 1))
     }
 
-    /// Task `task`'s values from shared features: `[rows]`.
-    pub fn head(&self, task: usize, features: Tensor<B, 2>) -> Tensor<B, 1> {
-        let (hidden, out) = &self.heads[task];
-        out.forward(hidden.forward(features)).squeeze_dim(1)
+    /// The parameters on the host, for the no-grad path of [`crate::host`]; a critic without a
+    /// torso has none.
+    pub fn to_host(&self, observation: usize) -> Result<HostCritic, Error> {
+        let Some(norm) = self.torso.norm.as_ref() else {
+            return Err(Error::Config("the critic needs at least one torso layer".into()));
+        };
+        let width = norm.gamma.dims()[0];
+        let norm = HostLayerNorm {
+            gamma: values(norm.gamma.val()),
+            beta: norm.beta.as_ref().map_or_else(|| vec![0.0; width], |b| values(b.val())),
+            epsilon: LAYER_NORM_EPSILON as f32,
+        };
+        let heads = self.heads.iter().map(|(hidden, out)| (hidden.host_layers(), host_linear(out))).collect();
+        Ok(HostCritic { torso: self.torso.host_layers(), norm, heads, observation })
     }
 
     /// Every task's values: `[rows, tasks]`.

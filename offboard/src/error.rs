@@ -28,6 +28,12 @@ pub enum Error {
         /// What is wrong.
         message: String,
     },
+    /// A value could not be written as JSON.
+    #[error("encoding JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    /// A figure could not be drawn.
+    #[error("plot: {0}")]
+    Plot(String),
     /// The learner failed (configuration, diverged, checkpoint, its files).
     #[cfg(feature = "learning")]
     #[error("learner: {0}")]

@@ -120,6 +120,6 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
 
 fn write(out: &Path, records: &[EpisodeRecord], summary: &Summary, flips: &FlipReport) -> Result<(), Error> {
     report::write(out, records, summary)?;
-    let json = serde_json::to_string_pretty(flips).map_err(|e| Error::Usage(e.to_string()))?;
+    let json = serde_json::to_string_pretty(flips)?;
     write_atomic(&out.join("flips.json"), json.as_bytes())
 }

@@ -77,11 +77,11 @@ fn font_ready() -> Result<(), Error> {
                 .map_err(|_| format!("{FONT} is not a usable TrueType font"))
         })
         .clone()
-        .map_err(Error::Usage)
+        .map_err(Error::Plot)
 }
 
 fn plot_error(e: impl std::fmt::Display) -> Error {
-    Error::Usage(format!("plot: {e}"))
+    Error::Plot(e.to_string())
 }
 
 /// A series of points and its legend.
@@ -130,15 +130,18 @@ where
     Ok(())
 }
 
+/// Columns of a CSV file: each header name with its values.
+type Columns = Vec<(String, Vec<f64>)>;
+
 /// `updates.csv` as columns by name, or `None` while it has no rows.
-fn update_columns(path: &Path) -> Result<Option<Vec<(String, Vec<f64>)>>, Error> {
+fn update_columns(path: &Path) -> Result<Option<Columns>, Error> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(Error::Format { path: path.display().to_string(), message: e.to_string() }),
     };
     let mut lines = text.lines();
-    let mut columns: Vec<(String, Vec<f64>)> =
+    let mut columns: Columns =
         lines.next().unwrap_or_default().split(',').map(|name| (name.to_string(), Vec::new())).collect();
     for (i, line) in lines.enumerate() {
         let fields: Vec<&str> = line.split(',').collect();

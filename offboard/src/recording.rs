@@ -47,7 +47,7 @@ struct EndLine {
 
 /// One line of JSON.
 fn line<T: Serialize>(value: &T) -> Result<String, Error> {
-    let mut s = serde_json::to_string(value).map_err(|e| Error::Usage(e.to_string()))?;
+    let mut s = serde_json::to_string(value)?;
     s.push('\n');
     Ok(s)
 }

@@ -173,11 +173,11 @@ pub fn write(dir: &Path, records: &[EpisodeRecord], summary: &Summary) -> Result
     std::fs::create_dir_all(dir)?;
     let mut lines = String::new();
     for r in records {
-        lines.push_str(&serde_json::to_string(r).map_err(|e| Error::Usage(e.to_string()))?);
+        lines.push_str(&serde_json::to_string(r)?);
         lines.push('\n');
     }
     write_atomic(&dir.join("episodes.jsonl"), lines.as_bytes())?;
-    let json = serde_json::to_string_pretty(summary).map_err(|e| Error::Usage(e.to_string()))?;
+    let json = serde_json::to_string_pretty(summary)?;
     write_atomic(&dir.join("summary.json"), json.as_bytes())
 }
 

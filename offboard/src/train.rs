@@ -517,7 +517,9 @@ fn learn(
                     intentions: plan(config.algorithm, &state.scheduler, config.segments, rng),
                 };
                 // An actor that has gone (its requests done, or failed) needs no plan.
-                let _ = planners.get(actor).map(|p| p.send(next));
+                if let Some(planner) = planners.get(actor) {
+                    let _ = planner.send(next);
+                }
             }
         }
         let report = if replay_sampleable && limiter.can_update(inserted, updates, size) {
@@ -613,6 +615,6 @@ fn save_run(agent: &Agent<Train>, state: &RunState, replay: &LoggedReplay, out: 
     let (agent_path, state_path, _, _) = run_paths(out);
     replay.sync()?;
     checkpoint::save(agent, &agent_path)?;
-    let json = serde_json::to_string_pretty(state).map_err(|e| Error::Usage(e.to_string()))?;
+    let json = serde_json::to_string_pretty(state)?;
     write_atomic(&state_path, json.as_bytes())
 }

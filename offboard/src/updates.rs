@@ -116,7 +116,7 @@ pub(crate) fn example(updates: u64) -> UpdateMetrics {
         alpha_categorical: vec![10.0, 11.0],
         alpha_mean: vec![9.0],
         alpha_std: vec![1000.0],
-        step_fraction: if updates % 2 == 0 { 1.0 } else { 0.5 },
+        step_fraction: if updates.is_multiple_of(2) { 1.0 } else { 0.5 },
     }
 }
 

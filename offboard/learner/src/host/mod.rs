@@ -145,6 +145,10 @@ impl HostCritic {
     /// `Q_task(s_r, a)` for every row `r` of `states` (`[rows][observation]`) and each of its
     /// `samples` actions (`actions`: `[samples][rows][action]`, clipped to the box as the cell
     /// clips them): `[samples][rows]`, in `scratch`.
+    ///
+    /// # Panics
+    /// If `task` has no head or `actions` holds fewer than `samples × rows × action` values (a
+    /// caller's mistake: the agent checks its batches before it calls this).
     pub fn q_samples<'s>(
         &self,
         task: usize,
@@ -171,7 +175,7 @@ impl HostCritic {
     }
 
     /// Like [`HostCritic::q_samples`], from a state part already in `scratch`: blocks of rows
-    /// on every core rayon has.
+    /// on every core rayon has. Panics as `q_samples` does.
     pub fn q_from_state_part<'s>(
         &self,
         task: usize,

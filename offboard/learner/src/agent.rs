@@ -9,13 +9,16 @@
 //! - [`Agent::snapshot`]: the policy's parameters, on the CPU, for actors on other threads;
 //! - [`Agent::to_bytes`] / [`Agent::from_bytes`]: a checkpoint ([`crate::checkpoint`]).
 //!
-//! One update, on a batch of replay segments:
+//! One update, on a batch of replay segments, all of it tensor operations
+//! ([`crate::batched`]) except the target critic's many sampled rows, which take the host path
+//! ([`crate::host`]):
 //! 1. the target policy samples N actions per state for every task; the target critic scores
 //!    them, giving `V_t(s)` for Retrace and the E-step's `Q_t(s, a_j)`;
-//! 2. per task, the E-step weights and a step of its temperature ([`crate::estep`]);
-//! 3. Retrace targets per task ([`crate::retrace`]) and one Adam step of the critic;
-//! 4. the M-step ([`crate::mstep`]), one Adam step of the policy, and a step of every
-//!    KL multiplier on the KLs it measured;
+//! 2. per task, the E-step weights and a step of its temperature;
+//! 3. Retrace targets per task;
+//! 4. side by side, on two threads: one Adam step of the critic on the Retrace targets; and
+//!    the M-step ([`crate::mstep`]) with one Adam step of the policy; then a step of every KL
+//!    multiplier on the KLs the M-step measured;
 //! 5. every `target_period` updates the target networks are set to the online ones.
 //!
 //! The online networks train on the backend `B`; their targets live on its inner backend,
@@ -24,22 +27,24 @@
 use burn::module::AutodiffModule;
 use burn::optim::adaptor::OptimizerAdaptor;
 use burn::optim::{Adam, AdamConfig, GradientsParams, Optimizer};
-use burn::tensor::Tensor;
-use burn::tensor::backend::AutodiffBackend;
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::{Int, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
+use crate::backend::TrainBackend;
+use crate::batched::mixture::{self, Noise};
+use crate::batched::retrace::{self, Segments, trace_coefficients};
+use crate::batched::{estep, to_f64};
 use crate::config::{Dims, LearnerConfig};
 use crate::dual::Dual;
-use crate::estep::e_step_and_update;
 use crate::host::{HostCritic, Scratch};
-use crate::mstep::{Multipliers, WeightedSamples, m_step, measured_kls};
+use crate::mstep::{MStep, Multipliers, WeightedSamples, m_step, measured_kls};
 use crate::nets::{MixturePolicy, MultiHeadCritic, PolicyOutput, interpolate};
-use crate::policy::{ActMode, Acted, HostPolicy, PolicySnapshot, act, host, tensor};
+use crate::policy::{ActMode, Acted, PolicySnapshot, act, host, tensor};
 use crate::replay::SegmentBatch;
-use crate::retrace::{Segment, retrace, trace_coefficient};
 
 /// The backend without autodiff under a training backend `B`.
 pub type Inner<B> = <B as AutodiffBackend>::InnerBackend;
@@ -116,7 +121,7 @@ type PolicyOptimizer<B> = OptimizerAdaptor<Adam, MixturePolicy<B>, B>;
 type CriticOptimizer<B> = OptimizerAdaptor<Adam, MultiHeadCritic<B>, B>;
 
 /// The learner: networks, their targets, optimisers and duals.
-pub struct Agent<B: AutodiffBackend> {
+pub struct Agent<B: TrainBackend> {
     pub(crate) config: LearnerConfig,
     pub(crate) dims: Dims,
     pub(crate) device: B::Device,
@@ -139,7 +144,7 @@ pub struct Agent<B: AutodiffBackend> {
 /// Halvings the KL line search tries before it keeps the policy as it was.
 const LINE_SEARCH_HALVINGS: usize = 8;
 
-impl<B: AutodiffBackend> Agent<B> {
+impl<B: TrainBackend> Agent<B> {
     /// A fresh agent for an environment of the given widths on `B`'s default device; `seed`
     /// fixes its initial parameters and its sampling.
     pub fn new(config: LearnerConfig, dims: Dims, seed: u64) -> Result<Self, Error> {
@@ -149,6 +154,7 @@ impl<B: AutodiffBackend> Agent<B> {
     /// A fresh agent on `device`.
     pub fn on_device(config: LearnerConfig, dims: Dims, seed: u64, device: B::Device) -> Result<Self, Error> {
         config.validate(dims)?;
+        B::check_available()?;
         B::seed(&device, seed);
         let policy = MixturePolicy::new(&config.policy, dims.observation, dims.action, config.tasks, &device);
         let critic = MultiHeadCritic::new(&config.critic, dims.observation, dims.action, config.tasks, &device);
@@ -224,136 +230,54 @@ impl<B: AutodiffBackend> Agent<B> {
         let Dims { observation: obs, action: act } = self.dims;
         let (segments, length, tasks, n) =
             (batch.segments, batch.length, self.config.tasks, self.config.action_samples);
-        let states_per_segment = length + 1;
-        let all_rows = segments * states_per_segment;
-        // Rows of `batch.states` that are a step's own state (not the bootstrap state).
-        let step_rows: Vec<usize> =
-            (0..segments).flat_map(|s| (0..length).map(move |t| s * states_per_segment + t)).collect();
-        let steps = step_rows.len();
+        let all_rows = segments * (length + 1);
+        let steps = segments * length;
         let states = tensor::<Inner<B>, 2>(batch.states.clone(), [all_rows, obs], &device);
+        let step_rows = step_rows::<Inner<B>>(segments, length, &device);
+        let step_states = states.clone().select(0, step_rows.clone());
+        let actions = tensor::<Inner<B>, 2>(batch.actions.clone(), [steps, act], &device);
 
-        // 1. Target policy samples, scored by the target critic.
-        let target = HostPolicy::new(self.target_policy.forward(states.clone()));
-        let mut samples = vec![0f32; tasks * n * all_rows * act];
-        let mut log_pi_taken = vec![0f64; tasks * steps];
-        for task in 0..tasks {
-            for row in 0..all_rows {
-                let Ok(mixture) = target.mixture(row, task) else { continue };
-                for j in 0..n {
-                    let a = mixture.sample(&mut self.rng);
-                    let at = ((task * n + j) * all_rows + row) * act;
-                    for (d, x) in a.iter().enumerate() {
-                        samples[at + d] = *x as f32;
-                    }
-                }
-            }
-            for (i, &row) in step_rows.iter().enumerate() {
-                let taken: Vec<f64> = batch.actions[i * act..][..act].iter().map(|&x| x as f64).collect();
-                log_pi_taken[task * steps + i] =
-                    target.mixture(row, task).map_or(f64::NEG_INFINITY, |m| m.log_prob(&taken));
-            }
-        }
-        // Scored on the host path: the first layer's state part once for all tasks and samples.
-        let block = n * all_rows * act;
-        self.host_critic.state_part(&batch.states, all_rows, &mut self.scratch);
-        let q_samples: Vec<Vec<f32>> = (0..tasks)
-            .map(|t| {
-                let actions = &samples[t * block..][..block];
-                self.host_critic.q_from_state_part(t, actions, all_rows, n, &mut self.scratch).to_vec()
-            })
-            .collect();
-        let step_states = host(states.clone())
-            .chunks(obs)
-            .enumerate()
-            .filter(|(r, _)| r % states_per_segment < length)
-            .flat_map(|(_, s)| s.to_vec())
-            .collect::<Vec<f32>>();
-        let step_states_cpu = tensor::<Inner<B>, 2>(step_states.clone(), [steps, obs], &device);
-        let actions_cpu = tensor::<Inner<B>, 2>(batch.actions.clone(), [steps, act], &device);
-        let q_taken = host(self.target_critic.forward(step_states_cpu.clone(), actions_cpu));
+        // 1. Target policy samples at every state, scored by the target critic on the host path;
+        //    the target networks at the actions taken.
+        let target = self.target_policy.forward(states);
+        let noise = Noise::draw(&mut self.rng, [tasks, n, all_rows, act], &device);
+        let samples = mixture::sample(&target, &noise);
+        let q_samples = self.score_samples(&batch.states, &host(samples.clone()), all_rows, &device);
+        let q_taken = self.target_critic.forward(step_states.clone(), actions.clone());
+        let target_at_steps = target.select(step_rows.clone());
+        let log_pi_taken = mixture::log_prob_per_task(&target_at_steps, actions.clone());
 
         // 2. E-step per task, at the steps' own states.
-        let mut weights = Vec::with_capacity(tasks);
-        let mut kl_e_step = Vec::with_capacity(tasks);
-        for (task, q) in q_samples.iter().enumerate() {
-            let rows_by_samples: Vec<f64> =
-                step_rows.iter().flat_map(|&row| (0..n).map(move |j| q[j * all_rows + row] as f64)).collect();
-            let e = e_step_and_update(&rows_by_samples, n, &mut self.duals.temperature[task]);
-            kl_e_step.push(e.kl);
-            // `[N, steps]` for the M-step.
-            let mut w = vec![0f32; n * steps];
-            for i in 0..steps {
-                for j in 0..n {
-                    w[j * steps + i] = e.weights[i * n + j] as f32;
-                }
-            }
-            weights.push(w);
-        }
+        let e = estep::e_step_and_update(q_samples.clone().select(2, step_rows.clone()), &mut self.duals.temperature);
 
-        // 3. Retrace targets and the critic step.
-        let gamma = self.config.discount;
-        let mut targets = vec![0f32; steps * tasks];
-        for task in 0..tasks {
-            let v = |row: usize| (0..n).map(|j| q_samples[task][j * all_rows + row] as f64).sum::<f64>() / n as f64;
-            for s in 0..segments {
-                let i0 = s * length;
-                let rewards: Vec<f64> = (0..length).map(|t| batch.rewards[(i0 + t) * tasks + task] as f64).collect();
-                let discounts: Vec<f64> =
-                    (0..length).map(|t| if batch.terminal[i0 + t] { 0.0 } else { gamma }).collect();
-                let mut q: Vec<f64> = (0..length).map(|t| q_taken[(i0 + t) * tasks + task] as f64).collect();
-                let values: Vec<f64> = (0..=length).map(|t| v(s * states_per_segment + t)).collect();
-                q.push(values[length]);
-                let mut c: Vec<f64> = (0..length)
-                    .map(|t| {
-                        let i = i0 + t;
-                        trace_coefficient(
-                            log_pi_taken[task * steps + i],
-                            batch.log_behaviour[i] as f64,
-                            self.config.retrace_lambda,
-                        )
-                    })
-                    .collect();
-                c.push(0.0);
-                let segment = Segment { rewards: &rewards, discounts: &discounts, q: &q, v: &values, c: &c };
-                for (t, y) in retrace(&segment).into_iter().enumerate() {
-                    targets[(i0 + t) * tasks + task] = y as f32;
-                }
-            }
-        }
-        let mean_target = targets.iter().map(|&y| y as f64).sum::<f64>() / targets.len() as f64;
-        let step_states_train = tensor::<B, 2>(step_states, [steps, obs], &device);
-        let q = self.critic.forward(step_states_train.clone(), tensor(batch.actions.clone(), [steps, act], &device));
-        let td = q - tensor::<B, 2>(targets, [steps, tasks], &device);
-        let critic_loss = (td.clone() * td).mean();
-        let critic_loss_value = host(critic_loss.clone()).first().copied().unwrap_or(f32::NAN) as f64;
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
-        self.critic = self.critic_optimizer.step(self.config.learning_rate, self.critic.clone(), grads);
+        // 3. Retrace targets per task.
+        let targets = self.retrace_targets(batch, q_samples, q_taken, log_pi_taken);
+        let mean_target = to_f64(targets.clone().mean()).first().copied().unwrap_or(f64::NAN);
 
-        // 4. M-step.
-        let online = self.policy.forward(step_states_train);
-        let target_at_steps = target.select_rows::<B>(&step_rows, &device);
+        // 4. The critic's step and the policy's step (the M-step) need nothing from each other:
+        //    they run side by side.
         let weighted: Vec<WeightedSamples<B>> = (0..tasks)
-            .map(|task| {
-                let mut a = vec![0f32; n * steps * act];
-                for j in 0..n {
-                    for (i, &row) in step_rows.iter().enumerate() {
-                        let from = ((task * n + j) * all_rows + row) * act;
-                        a[(j * steps + i) * act..][..act].copy_from_slice(&samples[from..from + act]);
-                    }
-                }
-                WeightedSamples {
-                    actions: tensor(a, [n, steps, act], &device),
-                    weights: tensor(std::mem::take(&mut weights[task]), [n, steps], &device),
-                }
+            .map(|task| WeightedSamples {
+                actions: Tensor::from_inner(
+                    samples.clone().narrow(0, task, 1).select(2, step_rows.clone()).reshape([n, steps, act]),
+                ),
+                weights: Tensor::from_inner(e.weights.clone().narrow(0, task, 1).reshape([n, steps])),
             })
             .collect();
-        let m = m_step(&online, &target_at_steps, &weighted, &self.duals.multipliers());
-        let grads = GradientsParams::from_grads(m.loss.backward(), &self.policy);
-        let before = self.policy.clone();
-        let stepped = self.policy_optimizer.step(self.config.learning_rate, self.policy.clone(), grads);
-        let (accepted, step_fraction) =
-            self.within_bounds(before, stepped, step_states_cpu, &target.select_rows::<Inner<B>>(&step_rows, &device));
-        self.policy = accepted;
+        let lr = self.config.learning_rate;
+        let multipliers = self.duals.multipliers();
+        let (critic, critic_optimizer) = (self.critic.clone(), &mut self.critic_optimizer);
+        let (policy, policy_optimizer, config) = (self.policy.clone(), &mut self.policy_optimizer, &self.config);
+        let critic_states = Tensor::from_inner(step_states.clone());
+        let critic_actions = Tensor::from_inner(actions);
+        let ((critic, critic_loss), (policy, m, step_fraction)) = rayon::join(
+            move || critic_step(critic, critic_optimizer, lr, critic_states, critic_actions, targets),
+            move || {
+                policy_step(policy, policy_optimizer, config, &multipliers, step_states, target_at_steps, &weighted)
+            },
+        );
+        self.critic = critic;
+        self.policy = policy;
         Duals::step(&mut self.duals.categorical, &m.kl_categorical);
         Duals::step(&mut self.duals.mean, &m.kl_mean);
         Duals::step(&mut self.duals.std, &m.kl_std);
@@ -366,11 +290,11 @@ impl<B: AutodiffBackend> Agent<B> {
         }
         UpdateMetrics {
             updates: self.updates,
-            critic_loss: critic_loss_value,
+            critic_loss,
             mean_target,
             log_likelihood: m.log_likelihood,
             temperature: values(&self.duals.temperature),
-            kl_e_step,
+            kl_e_step: e.kl,
             kl_categorical: m.kl_categorical,
             kl_mean: m.kl_mean,
             kl_std: m.kl_std,
@@ -381,36 +305,52 @@ impl<B: AutodiffBackend> Agent<B> {
         }
     }
 
-    /// The largest fraction of the policy's step (1, ½, ¼, …) after which every decoupled KL to
-    /// the target is within its bound at `states`, or no step at all: a backtracking line search
-    /// behind the multipliers. Adam's first steps after a target update move by the full learning
-    /// rate whatever the penalty, and at the paper's rate that alone can take σ several times
-    /// past ε_Σ = 1e-5; and while the duals lag, the policy would drift past its bounds.
-    fn within_bounds(
+    /// The target critic at `[tasks, N, rows, A]` sampled actions (`samples`, on the host) for
+    /// the `rows` states of `states`: `[tasks, N, rows]`. The first layer's state part is
+    /// computed once for every task and sample.
+    fn score_samples(
+        &mut self,
+        states: &[f32],
+        samples: &[f32],
+        rows: usize,
+        device: &B::Device,
+    ) -> Tensor<Inner<B>, 3> {
+        let (tasks, n) = (self.config.tasks, self.config.action_samples);
+        let block = n * rows * self.dims.action;
+        self.host_critic.state_part(states, rows, &mut self.scratch);
+        let mut q = Vec::with_capacity(tasks * n * rows);
+        for (task, actions) in samples.chunks_exact(block).enumerate() {
+            q.extend_from_slice(self.host_critic.q_from_state_part(task, actions, rows, n, &mut self.scratch));
+        }
+        tensor(q, [tasks, n, rows], device)
+    }
+
+    /// The critic's Retrace targets, `[steps, tasks]`, from the target critic's values at the
+    /// samples (`[tasks, N, rows]`) and at the actions taken (`[steps, tasks]`), and the target
+    /// policy's log-density of those actions (`[tasks, steps]`).
+    fn retrace_targets(
         &self,
-        before: MixturePolicy<B>,
-        stepped: MixturePolicy<B>,
-        states: Tensor<Inner<B>, 2>,
-        target: &PolicyOutput<Inner<B>>,
-    ) -> (MixturePolicy<B>, f64) {
-        let c = &self.config;
-        let bounds = [c.epsilon_categorical, c.epsilon_mean, c.epsilon_std];
-        let fits = |policy: &MixturePolicy<B>| {
-            let kls = measured_kls(&policy.valid().forward(states.clone()), target);
-            kls.iter().zip(bounds).all(|(kl, bound)| kl.iter().all(|&x| x <= bound))
-        };
-        if fits(&stepped) {
-            return (stepped, 1.0);
-        }
-        let mut beta = 1.0;
-        for _ in 0..LINE_SEARCH_HALVINGS {
-            beta *= 0.5;
-            let candidate = interpolate(&before, stepped.clone(), beta);
-            if fits(&candidate) {
-                return (candidate, beta);
-            }
-        }
-        (before, 0.0)
+        batch: &SegmentBatch,
+        q_samples: Tensor<Inner<B>, 3>,
+        q_taken: Tensor<Inner<B>, 2>,
+        log_pi_taken: Tensor<Inner<B>, 2>,
+    ) -> Tensor<Inner<B>, 2> {
+        let (segments, length, tasks) = (batch.segments, batch.length, self.config.tasks);
+        let steps = segments * length;
+        let device = &self.device;
+        let by_segment = |x: Tensor<Inner<B>, 2>, width: usize| x.reshape([tasks, segments, width]);
+        let gamma = self.config.discount as f32;
+        let discounts: Vec<f32> = batch.terminal.iter().map(|&end| if end { 0.0 } else { gamma }).collect();
+        let log_mu = tensor::<Inner<B>, 2>(batch.log_behaviour.clone(), [1, steps], device);
+        let traces = trace_coefficients(log_pi_taken, log_mu.expand([tasks, steps]), self.config.retrace_lambda);
+        let targets = retrace::retrace(&Segments {
+            rewards: by_segment(tensor(batch.rewards.clone(), [steps, tasks], device).swap_dims(0, 1), length),
+            discounts: tensor(discounts, [1, segments, length], device),
+            q: by_segment(q_taken.swap_dims(0, 1), length),
+            values: q_samples.mean_dim(1).reshape([tasks, segments, length + 1]),
+            traces: by_segment(traces, length),
+        });
+        targets.reshape([tasks, steps]).swap_dims(0, 1)
     }
 
     /// The decoupled KLs of the online policy from the target policy at `states` (row-major
@@ -424,4 +364,79 @@ impl<B: AutodiffBackend> Agent<B> {
         );
         measured_kls(&self.policy.valid().forward(x.clone()), &self.target_policy.forward(x))
     }
+}
+
+/// Rows of a batch's states that are a step's own state, not a segment's bootstrap state.
+fn step_rows<B: Backend>(segments: usize, length: usize, device: &B::Device) -> Tensor<B, 1, Int> {
+    let rows: Vec<i64> = (0..segments).flat_map(|s| (0..length).map(move |t| (s * (length + 1) + t) as i64)).collect();
+    let count = rows.len();
+    Tensor::from_data(TensorData::new(rows, [count]), device)
+}
+
+/// One Adam step of the critic on the squared TD error to `targets` (`[steps, tasks]`, on the
+/// inner backend) at `states` and `actions`; the stepped critic and the loss before the step.
+fn critic_step<B: TrainBackend>(
+    critic: MultiHeadCritic<B>,
+    optimizer: &mut CriticOptimizer<B>,
+    learning_rate: f64,
+    states: Tensor<B, 2>,
+    actions: Tensor<B, 2>,
+    targets: Tensor<Inner<B>, 2>,
+) -> (MultiHeadCritic<B>, f64) {
+    let td = critic.forward(states, actions) - Tensor::from_inner(targets);
+    let loss = (td.clone() * td).mean();
+    let loss_value = host(loss.clone()).first().copied().unwrap_or(f32::NAN) as f64;
+    let grads = GradientsParams::from_grads(loss.backward(), &critic);
+    (optimizer.step(learning_rate, critic, grads), loss_value)
+}
+
+/// The M-step at `states` (on the inner backend) against the target policy's outputs there,
+/// one Adam step of the policy, and the KL line search behind it ([`within_bounds`]): the
+/// accepted policy, the M-step's measurements and the fraction of the step kept.
+fn policy_step<B: TrainBackend>(
+    policy: MixturePolicy<B>,
+    optimizer: &mut PolicyOptimizer<B>,
+    config: &LearnerConfig,
+    multipliers: &Multipliers,
+    states: Tensor<Inner<B>, 2>,
+    target: PolicyOutput<Inner<B>>,
+    samples: &[WeightedSamples<B>],
+) -> (MixturePolicy<B>, MStep<B>, f64) {
+    let online = policy.forward(Tensor::from_inner(states.clone()));
+    let m = m_step(&online, &PolicyOutput::from_inner(target.clone()), samples, multipliers);
+    let grads = GradientsParams::from_grads(m.loss.backward(), &policy);
+    let stepped = optimizer.step(config.learning_rate, policy.clone(), grads);
+    let (accepted, step_fraction) = within_bounds(config, policy, stepped, states, &target);
+    (accepted, m, step_fraction)
+}
+
+/// The largest fraction of the policy's step (1, ½, ¼, …) after which every decoupled KL to
+/// the target is within its bound at `states`, or no step at all: a backtracking line search
+/// behind the multipliers. Adam's first steps after a target update move by the full learning
+/// rate whatever the penalty, and at the paper's rate that alone can take σ several times
+/// past ε_Σ = 1e-5; and while the duals lag, the policy would drift past its bounds.
+fn within_bounds<B: TrainBackend>(
+    config: &LearnerConfig,
+    before: MixturePolicy<B>,
+    stepped: MixturePolicy<B>,
+    states: Tensor<Inner<B>, 2>,
+    target: &PolicyOutput<Inner<B>>,
+) -> (MixturePolicy<B>, f64) {
+    let bounds = [config.epsilon_categorical, config.epsilon_mean, config.epsilon_std];
+    let fits = |policy: &MixturePolicy<B>| {
+        let kls = measured_kls(&policy.valid().forward(states.clone()), target);
+        kls.iter().zip(bounds).all(|(kl, bound)| kl.iter().all(|&x| x <= bound))
+    };
+    if fits(&stepped) {
+        return (stepped, 1.0);
+    }
+    let mut beta = 1.0;
+    for _ in 0..LINE_SEARCH_HALVINGS {
+        beta *= 0.5;
+        let candidate = interpolate(&before, stepped.clone(), beta);
+        if fits(&candidate) {
+            return (candidate, beta);
+        }
+    }
+    (before, 0.0)
 }

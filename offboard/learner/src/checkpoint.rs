@@ -11,13 +11,13 @@
 
 use burn::optim::Optimizer;
 use burn::record::Recorder;
-use burn::tensor::backend::AutodiffBackend;
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
 use crate::agent::{Agent, Duals};
+use crate::backend::TrainBackend;
 use crate::config::{Dims, LearnerConfig};
 use crate::policy::{Bytes, load_bytes, record_bytes};
 use crate::replay_log::crc32;
@@ -47,7 +47,7 @@ fn encode_error(e: impl std::fmt::Display) -> Error {
     Error::Checkpoint(format!("recording the optimiser: {e}"))
 }
 
-impl<B: AutodiffBackend> Agent<B> {
+impl<B: TrainBackend> Agent<B> {
     /// The whole agent as checkpoint bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>, Error> {
         let recorder = Bytes::default();

@@ -12,6 +12,10 @@ pub enum Error {
     /// The policy's outputs are no longer a usable distribution (NaN, infinite or zero spread).
     #[error("the policy diverged: {0}")]
     Diverged(String),
+    /// The backend this build trains on cannot run on this machine (a CUDA build without the
+    /// NVIDIA driver or a GPU).
+    #[error("training backend: {0}")]
+    Backend(String),
     /// A checkpoint could not be written or read back.
     #[error("checkpoint: {0}")]
     Checkpoint(String),

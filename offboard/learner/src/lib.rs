@@ -21,6 +21,7 @@
 //!
 //! - [`backend`]: the backends, and the one this build trains on;
 //! - [`nets`]: the policy and critic networks;
+//! - [`batched`]: the reference implementations as tensor operations, for whole batches;
 //! - [`host`]: a no-grad path for the target critic's many E-step rows, straight to gemm;
 //! - [`mstep`]: the M-step's decoupled loss and KLs;
 //! - [`policy`]: acting, and the policy published to actors;
@@ -29,6 +30,7 @@
 
 pub mod agent;
 pub mod backend;
+pub mod batched;
 pub mod checkpoint;
 pub mod config;
 pub mod dual;

@@ -77,6 +77,15 @@ impl GaussianMixture {
     /// One sample: a component by its weight, then that Gaussian.
     pub fn sample(&self, rng: &mut impl Rng) -> Vec<f64> {
         let u: f64 = rng.random();
+        let z: Vec<f64> = (0..self.dims()).map(|_| rng.sample(StandardNormal)).collect();
+        self.sample_with(u, &z)
+    }
+
+    /// The sample that the uniform `u` in [0, 1) and the standard normals `z` (one per
+    /// dimension) make: the first component whose cumulative weight exceeds `u` (the last one
+    /// if rounding leaves the total at or under `u`), then its mean plus its standard
+    /// deviations times `z`.
+    pub fn sample_with(&self, u: f64, z: &[f64]) -> Vec<f64> {
         let mut k = self.weights.len() - 1;
         let mut acc = 0.0;
         for (i, w) in self.weights.iter().enumerate() {
@@ -86,7 +95,7 @@ impl GaussianMixture {
                 break;
             }
         }
-        self.means[k].iter().zip(&self.stds[k]).map(|(m, s)| m + s * rng.sample::<f64, _>(StandardNormal)).collect()
+        self.means[k].iter().zip(&self.stds[k]).zip(z).map(|((m, s), z)| m + s * z).collect()
     }
 
     /// The mixture's mean, what evaluation runs.

@@ -20,42 +20,11 @@
 //! multipliers then move on the measured KLs ([`crate::dual`]).
 
 use burn::tensor::backend::Backend;
-use burn::tensor::{Tensor, TensorData, activation};
+use burn::tensor::{Tensor, activation};
 
+use crate::batched::mixture::log_prob;
+use crate::batched::{constant, to_f64};
 use crate::nets::PolicyOutput;
-
-const LOG_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
-
-/// `log Σ_k exp(x_k)` over dimension `dim`, removed.
-fn log_sum_exp<B: Backend, const D: usize, const D2: usize>(x: Tensor<B, D>, dim: usize) -> Tensor<B, D2> {
-    let max = x.clone().max_dim(dim).detach();
-    (x - max.clone()).exp().sum_dim(dim).log().add(max).squeeze_dim(dim)
-}
-
-/// Log-density of `[N, rows, A]` actions under the mixture with `[rows, K]` log-weights and
-/// `[rows, K, A]` means and standard deviations: `[N, rows]`.
-pub fn mixture_log_prob<B: Backend>(
-    actions: Tensor<B, 3>,
-    log_weights: Tensor<B, 2>,
-    means: Tensor<B, 3>,
-    stds: Tensor<B, 3>,
-) -> Tensor<B, 2> {
-    let [n, rows, dims] = actions.dims();
-    let k = means.dims()[1];
-    // One component at a time, on `[N, rows · A]` against a `[1, rows · A]` row: the backend's
-    // fast broadcast (a 4-D broadcast over components took a quarter of an update).
-    let flat = actions.reshape([n, rows * dims]);
-    let components: Vec<Tensor<B, 3>> = (0..k)
-        .map(|c| {
-            let mean = means.clone().narrow(1, c, 1).reshape([1, rows * dims]);
-            let std = stds.clone().narrow(1, c, 1).reshape([1, rows * dims]);
-            let z = (flat.clone() - mean) / std.clone();
-            let log_density = (z.clone() * z).mul_scalar(-0.5) - std.log();
-            log_density.reshape([n, rows, dims]).sum_dim(2).sub_scalar(LOG_SQRT_2PI * dims as f64)
-        })
-        .collect();
-    log_sum_exp(Tensor::cat(components, 2) + log_weights.unsqueeze_dim::<3>(0), 2)
-}
 
 /// One task's E-step result, as tensors on the training backend.
 #[derive(Debug, Clone)]
@@ -92,14 +61,6 @@ pub struct MStep<B: Backend> {
     pub kl_std: Vec<f64>,
 }
 
-fn to_vec<B: Backend, const D: usize>(t: Tensor<B, D>) -> Vec<f64> {
-    t.into_data().convert::<f64>().to_vec::<f64>().unwrap_or_default()
-}
-
-fn constant<B: Backend>(values: &[f64], device: &B::Device) -> Tensor<B, 1> {
-    Tensor::from_data(TensorData::new(values.to_vec(), [values.len()]).convert::<f32>(), device)
-}
-
 /// The decoupled KLs of `online` from `target` at the same states, as tensors:
 /// `[tasks]`, `[A]`, `[A]`.
 pub fn decoupled_kls<B: Backend>(online: &PolicyOutput<B>, target: &PolicyOutput<B>) -> [Tensor<B, 1>; 3] {
@@ -122,7 +83,7 @@ pub fn decoupled_kls<B: Backend>(online: &PolicyOutput<B>, target: &PolicyOutput
 
 /// The decoupled KLs as numbers: categorical per task, mean and std per action dimension.
 pub fn measured_kls<B: Backend>(online: &PolicyOutput<B>, target: &PolicyOutput<B>) -> [Vec<f64>; 3] {
-    decoupled_kls(online, target).map(to_vec)
+    decoupled_kls(online, target).map(to_f64)
 }
 
 /// The decoupled M-step loss of `online` against `target` (the target's outputs at the same
@@ -141,71 +102,23 @@ pub fn m_step<B: Backend>(
     for (task, s) in samples.iter().enumerate().take(tasks) {
         let task_w = |w: &Tensor<B, 3>| w.clone().narrow(1, task, 1).reshape([rows, k]);
         let (log_w, log_w_target) = (task_w(&online_log_w), task_w(&target_log_w));
-        let mut lp =
-            mixture_log_prob(s.actions.clone(), log_w_target.clone(), online.means.clone(), target.stds.clone())
-                + mixture_log_prob(s.actions.clone(), log_w_target, target.means.clone(), online.stds.clone());
+        let mut lp = log_prob(s.actions.clone(), log_w_target.clone(), online.means.clone(), target.stds.clone())
+            + log_prob(s.actions.clone(), log_w_target, target.means.clone(), online.stds.clone());
         if k > 1 {
-            lp = lp + mixture_log_prob(s.actions.clone(), log_w, target.means.clone(), target.stds.clone());
+            lp = lp + log_prob(s.actions.clone(), log_w, target.means.clone(), target.stds.clone());
         }
         likelihood = likelihood + (s.weights.clone() * lp).sum_dim(0).mean().reshape([1]);
     }
     let [kl_categorical, kl_mean, kl_std] = decoupled_kls(online, target);
-    let penalty = (kl_categorical.clone() * constant(&multipliers.categorical, &device)).sum()
-        + (kl_mean.clone() * constant(&multipliers.mean, &device)).sum()
-        + (kl_std.clone() * constant(&multipliers.std, &device)).sum();
-    let log_likelihood = to_vec(likelihood.clone()).first().copied().unwrap_or(f64::NAN);
+    let penalty = (kl_categorical.clone() * constant(&multipliers.categorical, [tasks], &device)).sum()
+        + (kl_mean.clone() * constant(&multipliers.mean, [multipliers.mean.len()], &device)).sum()
+        + (kl_std.clone() * constant(&multipliers.std, [multipliers.std.len()], &device)).sum();
+    let log_likelihood = to_f64(likelihood.clone()).first().copied().unwrap_or(f64::NAN);
     MStep {
         loss: penalty - likelihood,
         log_likelihood,
-        kl_categorical: to_vec(kl_categorical),
-        kl_mean: to_vec(kl_mean),
-        kl_std: to_vec(kl_std),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::backend::Cpu;
-    use crate::mixture::GaussianMixture;
-
-    fn tensor3(values: &[f64], shape: [usize; 3]) -> Tensor<Cpu, 3> {
-        Tensor::from_data(TensorData::new(values.to_vec(), shape).convert::<f32>(), &Default::default())
-    }
-
-    #[test]
-    fn mixture_log_prob_agrees_with_the_acting_mixture() {
-        // Two rows, K = 2 components, A = 2 dimensions, N = 3 actions.
-        let logits: [[f64; 2]; 2] = [[0.3, -0.4], [1.2, 0.1]];
-        let means = [[[0.1, -0.2], [0.5, 0.4]], [[-0.3, 0.0], [0.2, -0.6]]];
-        let stds = [[[0.3, 0.2], [0.5, 0.4]], [[0.25, 0.35], [0.6, 0.15]]];
-        let actions = [[[0.0, 0.1], [0.2, -0.5]], [[0.4, 0.3], [-0.1, 0.0]], [[-0.9, 0.8], [0.7, -0.7]]];
-        let flat3 = |x: &[[[f64; 2]; 2]]| x.iter().flatten().flatten().copied().collect::<Vec<_>>();
-        let log_w: Vec<f64> = logits
-            .iter()
-            .flat_map(|l| {
-                let z = l[0].exp() + l[1].exp();
-                [l[0] - z.ln(), l[1] - z.ln()]
-            })
-            .collect();
-        let lp = mixture_log_prob(
-            tensor3(&flat3(&actions), [3, 2, 2]),
-            Tensor::from_data(TensorData::new(log_w, [2, 2]).convert::<f32>(), &Default::default()),
-            tensor3(&flat3(&means), [2, 2, 2]),
-            tensor3(&flat3(&stds), [2, 2, 2]),
-        );
-        let lp = to_vec(lp);
-        for n in 0..3 {
-            for r in 0..2 {
-                let m = GaussianMixture::new(
-                    &logits[r],
-                    means[r].iter().map(|v| v.to_vec()).collect(),
-                    stds[r].iter().map(|v| v.to_vec()).collect(),
-                )
-                .unwrap();
-                let expected = m.log_prob(&actions[n][r]);
-                assert!((lp[n * 2 + r] - expected).abs() < 1e-4, "({n},{r}): {} vs {expected}", lp[n * 2 + r]);
-            }
-        }
+        kl_categorical: to_f64(kl_categorical),
+        kl_mean: to_f64(kl_mean),
+        kl_std: to_f64(kl_std),
     }
 }

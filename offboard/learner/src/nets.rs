@@ -13,20 +13,21 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 
 use crate::Error;
+use crate::backend::Activations;
 use crate::host::{HostCritic, HostLayerNorm, HostLinear};
 use crate::policy::host as values;
-use burn::tensor::backend::Backend;
-use burn::tensor::{Tensor, activation};
+use burn::tensor::backend::{AutodiffBackend, Backend};
+use burn::tensor::{Int, Tensor, TensorPrimitive, activation};
 use serde::{Deserialize, Serialize};
 
-/// ELU written with `exp`: libm's scalar `expm1f` took over a quarter of an update step.
-pub fn elu<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
-    x.clone().clamp_min(0.0) + x.clamp_max(0.0).exp().sub_scalar(1.0)
+/// ELU, one backend operation ([`Activations`]).
+pub fn elu<B: Activations, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    Tensor::from_primitive(TensorPrimitive::Float(B::elu(x.into_primitive().tensor())))
 }
 
-/// tanh written as `2 σ(2x) − 1`, for the same reason (scalar `tanhf`).
-pub fn tanh<B: Backend, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
-    activation::sigmoid(x.mul_scalar(2.0)).mul_scalar(2.0).sub_scalar(1.0)
+/// tanh, one backend operation ([`Activations`]).
+pub fn tanh<B: Activations, const D: usize>(x: Tensor<B, D>) -> Tensor<B, D> {
+    Tensor::from_primitive(TensorPrimitive::Float(B::tanh(x.into_primitive().tensor())))
 }
 
 /// A stack of fully connected layers. With `normalised`, the first layer is followed by layer
@@ -37,7 +38,7 @@ pub struct Mlp<B: Backend> {
     norm: Option<LayerNorm<B>>,
 }
 
-impl<B: Backend> Mlp<B> {
+impl<B: Activations> Mlp<B> {
     /// Layers of the given widths on `inputs` features.
     pub fn new(inputs: usize, widths: &[usize], normalised: bool, device: &B::Device) -> Self {
         let mut layers = Vec::with_capacity(widths.len());
@@ -153,6 +154,26 @@ pub struct PolicyOutput<B: Backend> {
     pub stds: Tensor<B, 3>,
 }
 
+impl<B: Backend> PolicyOutput<B> {
+    /// The outputs at the rows `rows` of the batch.
+    pub fn select(&self, rows: Tensor<B, 1, Int>) -> Self {
+        let pick = |x: &Tensor<B, 3>| x.clone().select(0, rows.clone());
+        Self { logits: pick(&self.logits), means: pick(&self.means), stds: pick(&self.stds) }
+    }
+}
+
+impl<B: AutodiffBackend> PolicyOutput<B> {
+    /// Outputs of the inner backend as constants of the training backend (no gradient flows
+    /// into them).
+    pub fn from_inner(inner: PolicyOutput<B::InnerBackend>) -> Self {
+        Self {
+            logits: Tensor::from_inner(inner.logits),
+            means: Tensor::from_inner(inner.means),
+            stds: Tensor::from_inner(inner.stds),
+        }
+    }
+}
+
 /// RHPO's policy network (MPO's with one component and one task).
 #[derive(Module, Debug)]
 pub struct MixturePolicy<B: Backend> {
@@ -167,7 +188,7 @@ pub struct MixturePolicy<B: Backend> {
 /// `softplus(0)`, so that a fresh component's standard deviation is the configured one.
 const SOFTPLUS_ZERO: f64 = std::f64::consts::LN_2;
 
-impl<B: Backend> MixturePolicy<B> {
+impl<B: Activations> MixturePolicy<B> {
     /// A fresh policy for `observation`-wide inputs, `action` dimensions and `tasks` tasks.
     pub fn new(config: &PolicyNetConfig, observation: usize, action: usize, tasks: usize, device: &B::Device) -> Self {
         let torso = Mlp::new(observation, &config.torso, true, device);
@@ -270,7 +291,7 @@ pub struct MultiHeadCritic<B: Backend> {
     heads: Vec<(Mlp<B>, Linear<B>)>,
 }
 
-impl<B: Backend> MultiHeadCritic<B> {
+impl<B: Activations> MultiHeadCritic<B> {
     /// A fresh critic.
     pub fn new(config: &CriticNetConfig, observation: usize, action: usize, tasks: usize, device: &B::Device) -> Self {
         let torso = Mlp::new(observation + action, &config.torso, true, device);

@@ -11,6 +11,7 @@ use burn::tensor::{Tensor, TensorData};
 use rand::Rng;
 
 use crate::Error;
+use crate::backend::Activations;
 use crate::backend::Cpu;
 use crate::config::Dims;
 use crate::mixture::GaussianMixture;
@@ -93,7 +94,7 @@ impl PolicySnapshot {
 }
 
 /// An action from `policy` on whatever backend it lives.
-pub(crate) fn act<B: Backend>(
+pub(crate) fn act<B: Activations>(
     policy: &MixturePolicy<B>,
     dims: Dims,
     observation: &[f32],
@@ -170,17 +171,5 @@ impl HostPolicy {
             |v: &[f32]| (0..k).map(|c| v[(row * k + c) * a..][..a].iter().map(|&x| x as f64).collect()).collect();
         GaussianMixture::new(&logits, part(&self.means), part(&self.stds))
             .map_err(|e| Error::Diverged(format!("the policy produced an unusable distribution: {e}")))
-    }
-
-    /// The outputs at a subset of rows, as constants on backend `B`.
-    pub(crate) fn select_rows<B: Backend>(&self, rows: &[usize], device: &B::Device) -> PolicyOutput<B> {
-        let gather =
-            |v: &[f32], width: usize| rows.iter().flat_map(|&r| v[r * width..][..width].iter().copied()).collect();
-        let n = rows.len();
-        PolicyOutput {
-            logits: tensor(gather(&self.logits, self.tasks * self.k), [n, self.tasks, self.k], device),
-            means: tensor(gather(&self.means, self.k * self.a), [n, self.k, self.a], device),
-            stds: tensor(gather(&self.stds, self.k * self.a), [n, self.k, self.a], device),
-        }
     }
 }

@@ -15,9 +15,8 @@ use learner::{ActMode, PolicySnapshot};
 use protocol::link::{Action, EndReason, EpisodeStart, ObservationMsg};
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
-use rt_controller::config::ActionLimits;
 
-use crate::features::{ObservationStack, features, from_box};
+use crate::features::{FeatureFrame, ObservationStack, from_box};
 use crate::policy::{EpisodeOutcome, Policy};
 use crate::rewards::shaped;
 
@@ -59,7 +58,7 @@ pub struct LearnedPolicy {
     intentions: Vec<usize>,
     episode_ticks: u32,
     mode: ActMode,
-    limits: ActionLimits,
+    frame: FeatureFrame,
     stack: ObservationStack,
     rng: SmallRng,
 }
@@ -70,7 +69,7 @@ impl LearnedPolicy {
         shared: Arc<Mutex<ActorShared>>,
         episode_ticks: u32,
         mode: ActMode,
-        limits: ActionLimits,
+        frame: FeatureFrame,
         seed: u64,
     ) -> Self {
         Self {
@@ -80,7 +79,7 @@ impl LearnedPolicy {
             intentions: Vec::new(),
             episode_ticks: episode_ticks.max(1),
             mode,
-            limits,
+            frame,
             stack: ObservationStack::default(),
             rng: SmallRng::seed_from_u64(seed),
         }
@@ -107,11 +106,11 @@ impl Policy for LearnedPolicy {
     }
 
     fn act(&mut self, obs: &ObservationMsg) -> Option<Action> {
-        let observation = self.stack.push(features(&obs.observation, &self.limits));
+        let observation = self.stack.push(self.frame.features(&obs.observation));
         let task = self.task_at(obs.tag.tick);
         // An unusable observation or snapshot stays silent: the controller holds, and says so.
         let acted = self.snapshot.as_ref()?.act(&observation, task, self.mode, &mut self.rng).ok()?;
-        let action = from_box(&acted.action, &self.limits);
+        let action = from_box(&acted.action, self.frame.limits());
         if let Ok(mut shared) = self.shared.lock() {
             shared.steps.entry(self.episode).or_default().push(ActedStep {
                 tick: obs.tag.tick,

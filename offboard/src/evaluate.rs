@@ -13,6 +13,7 @@ use serde::Serialize;
 use crate::Error;
 use crate::actor::{ActorShared, LearnedPolicy};
 use crate::checkpoint;
+use crate::features::FeatureFrame;
 use crate::flips::{Flip, FlipKind, flips};
 use crate::policy::{EpisodeRequest, Policy};
 use crate::report::{self, EpisodeRecord, Summary, write_atomic};
@@ -81,9 +82,9 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
         steps: Default::default(),
     }));
     let ticks = config.rig.controller.episode_ticks;
-    let limits = config.rig.controller.action.clone();
+    let frame = FeatureFrame::of_rig(&config.rig);
     let factory: PolicyFactory = Box::new(move || {
-        Box::new(LearnedPolicy::new(shared, ticks, ActMode::Mean, limits, 0)) as Box<dyn Policy + Send>
+        Box::new(LearnedPolicy::new(shared, ticks, ActMode::Mean, frame, 0)) as Box<dyn Policy + Send>
     });
     let requests = (0..config.episodes)
         .map(|i| EpisodeRequest {

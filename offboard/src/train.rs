@@ -22,7 +22,7 @@ use std::sync::{Arc, Mutex};
 use std::thread;
 
 use crossbeam_channel::{Receiver, Sender, TryRecvError, bounded, unbounded};
-use protocol::link::{ACTION_DIM, OrientationRequest};
+use protocol::link::OrientationRequest;
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use serde::{Deserialize, Serialize};
@@ -32,13 +32,13 @@ use learner::rate_limiter::RateLimiter;
 use learner::replay::Transition;
 use learner::replay_log::{LoggedReplay, ReplayLog};
 use learner::scheduler::{Scheduler, SchedulerConfig};
-use learner::{ActMode, Agent, Dims, LearnerConfig, PolicySnapshot};
+use learner::{ActMode, Agent, LearnerConfig, PolicySnapshot};
 
 use crate::Error;
 use crate::actor::{ActedStep, ActorShared, LearnedPolicy, transitions};
 use crate::checkpoint;
 use crate::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
-use crate::features::{ObservationStack, STACKED, features, to_box};
+use crate::features::{FeatureFrame, ObservationStack, to_box};
 use crate::flips::{FlipKind, flips};
 use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy};
 use crate::report::write_atomic;
@@ -223,13 +223,14 @@ fn io_format(path: &Path, e: impl std::fmt::Display) -> Error {
 
 /// The steps of a recorded episode as if a policy had acted them (for expert episodes).
 fn acted_from_recording(outcome: &EpisodeOutcome, config: &RigConfig) -> Vec<ActedStep> {
-    let limits = &config.controller.action;
+    let frame = FeatureFrame::of_rig(config);
+    let limits = frame.limits();
     let mut stack = ObservationStack::default();
     outcome
         .steps
         .iter()
         .filter_map(|s| {
-            let observation = stack.push(features(&s.observation.observation, limits));
+            let observation = stack.push(frame.features(&s.observation.observation));
             let action = s.action?;
             Some(ActedStep {
                 tick: s.observation.tag.tick,
@@ -305,7 +306,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     }
     std::fs::create_dir_all(&config.out)?;
     let (agent_path, state_path, log_path, metrics_path) = run_paths(&config.out);
-    let dims = Dims { observation: STACKED, action: ACTION_DIM };
+    let dims = checkpoint::CELL_DIMS;
     let ticks = config.rig.controller.episode_ticks;
     let shaped_only = config.algorithm == Algorithm::Mpo;
     let main = config.algorithm.main_task();
@@ -410,13 +411,13 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
                     s.plans.push_back(next.intentions);
                 }
                 let policy_slot = slot.clone();
-                let limits = rig.controller.action.clone();
+                let frame = FeatureFrame::of_rig(&rig);
                 let factory: PolicyFactory = Box::new(move || {
                     Box::new(LearnedPolicy::new(
                         policy_slot,
                         ticks,
                         ActMode::Sample,
-                        limits,
+                        frame,
                         seed ^ u64::from(request.episode),
                     )) as Box<dyn Policy + Send>
                 });

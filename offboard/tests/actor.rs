@@ -44,9 +44,9 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
         steps: Default::default(),
     }));
     let policy_shared = shared.clone();
-    let limits = config.controller.action.clone();
+    let frame = offboard::features::FeatureFrame::of_rig(&config);
     let factory: offboard::rig::PolicyFactory = Box::new(move || {
-        Box::new(LearnedPolicy::new(policy_shared, TICKS, ActMode::Sample, limits, 1)) as Box<dyn Policy + Send>
+        Box::new(LearnedPolicy::new(policy_shared, TICKS, ActMode::Sample, frame, 1)) as Box<dyn Policy + Send>
     });
     let outcome: Arc<Mutex<Option<EpisodeOutcome>>> = Arc::new(Mutex::new(None));
     let sink = outcome.clone();

@@ -1,5 +1,6 @@
-//! One learner update of the paper's agents at their full size, on the cell's widths
-//! (an observation stack of 168 values, 5 action dimensions), batch 512 transitions
+//! One learner update of the paper's agents at their full size, on the widths of the paper's
+//! features (an observation stack of 3 × 56 = 168 values, 5 action dimensions; the cell's own
+//! features are 3 × 62 wide, which changes only the first layer's state part), batch 512 transitions
 //! (128 segments of 4), 20 action samples per state.
 //!
 //! `cargo bench -p learner --bench agent_update`: criterion's median for single-task MPO

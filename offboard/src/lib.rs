@@ -11,6 +11,8 @@
 pub mod actor;
 #[cfg(feature = "learning")]
 pub mod checkpoint;
+#[cfg(feature = "learning")]
+pub mod collect;
 mod error;
 #[cfg(feature = "learning")]
 pub mod evaluate;

@@ -37,8 +37,8 @@ use learner::{ActMode, Agent, LearnerConfig, PolicySnapshot};
 use crate::Error;
 use crate::actor::{ActedStep, ActorShared, LearnedPolicy, transitions};
 use crate::checkpoint;
-use crate::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
-use crate::features::{FeatureFrame, ObservationStack, to_box};
+use crate::collect::noisy_expert_episodes;
+use crate::features::FeatureFrame;
 use crate::flips::{FlipKind, flips};
 use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy};
 use crate::report::write_atomic;
@@ -102,6 +102,8 @@ pub struct TrainConfig {
     pub segments: usize,
     /// Scripted-expert episodes put into replay before learning starts.
     pub seed_expert_episodes: u32,
+    /// Standard deviation of the seeding expert's Gaussian noise, in the network's action box.
+    pub expert_noise: f32,
     /// A run directory whose replay a fresh agent starts from ("reloaded data").
     pub reload_replay: Option<PathBuf>,
     /// The cell, controller and link.
@@ -125,6 +127,7 @@ impl TrainConfig {
             update_metrics_every: 10,
             segments: 3,
             seed_expert_episodes: 0,
+            expert_noise: 0.02,
             reload_replay: None,
             rig: RigConfig::default(),
         }
@@ -209,38 +212,12 @@ pub struct TrainSummary {
     pub replay: usize,
 }
 
-/// Deterministic behaviour (the scripted expert): Retrace cuts its traces, since the learned
-/// policy's density ratio to it is zero.
-const EXPERT_LOG_BEHAVIOUR: f32 = 1e30;
-
 fn run_paths(out: &Path) -> (PathBuf, PathBuf, PathBuf, PathBuf) {
     (out.join("agent.ckpt"), out.join("state.json"), out.join("replay.log"), out.join("metrics.csv"))
 }
 
 fn io_format(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::Format { path: path.display().to_string(), message: e.to_string() }
-}
-
-/// The steps of a recorded episode as if a policy had acted them (for expert episodes).
-fn acted_from_recording(outcome: &EpisodeOutcome, config: &RigConfig) -> Vec<ActedStep> {
-    let frame = FeatureFrame::of_rig(config);
-    let limits = frame.limits();
-    let mut stack = ObservationStack::default();
-    outcome
-        .steps
-        .iter()
-        .filter_map(|s| {
-            let observation = stack.push(frame.features(&s.observation.observation));
-            let action = s.action?;
-            Some(ActedStep {
-                tick: s.observation.tag.tick,
-                observation,
-                action: to_box(&action, limits).to_vec(),
-                log_prob: EXPERT_LOG_BEHAVIOUR,
-                task: 0,
-            })
-        })
-        .collect()
 }
 
 /// Per-task returns, the intention sequence and the main task's return per segment.
@@ -573,14 +550,12 @@ fn learn(
     Ok(())
 }
 
-/// Scripted-expert episodes into replay (and the log) before learning.
+/// Noisy scripted-expert episodes ([`crate::collect`]) into replay (and the log) before
+/// learning.
 fn seed_with_expert(config: &TrainConfig, replay: &mut LoggedReplay, shaped_only: bool) -> Result<(), Error> {
     if config.seed_expert_episodes == 0 {
         return Ok(());
     }
-    let geometry = ExpertGeometry::of_cell(&config.rig.cell);
-    let factory: PolicyFactory =
-        Box::new(move || Box::new(ScriptedExpert::new(geometry, ExpertConfig::default())) as Box<dyn Policy + Send>);
     // Expert episodes are numbered above any learning episode, so the two never share an id.
     let requests = (0..config.seed_expert_episodes)
         .map(|i| EpisodeRequest {
@@ -591,21 +566,11 @@ fn seed_with_expert(config: &TrainConfig, replay: &mut LoggedReplay, shaped_only
             record: true,
         })
         .collect();
-    let collected = Mutex::new(Vec::new());
-    run_episodes(
-        &config.rig,
-        factory,
-        requests,
-        |outcome| {
-            let acted = acted_from_recording(outcome, &config.rig);
-            let episode = u64::from(outcome.request.episode);
-            if let Ok(mut c) = collected.lock() {
-                c.extend(transitions(outcome, &acted, episode, shaped_only));
-            }
-        },
-        |_, _| {},
-    )?;
-    for t in collected.into_inner().unwrap_or_default() {
+    let mut collected = Vec::new();
+    noisy_expert_episodes(&config.rig, config.expert_noise, requests, shaped_only, |_, transitions| {
+        collected.extend(transitions);
+    })?;
+    for t in collected {
         replay.insert(t)?;
     }
     Ok(())

@@ -55,7 +55,15 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
         let rows = metric_rows(&out);
         assert_eq!(rows.len(), 2, "{algo}: {rows:?}");
         assert!(rows[0].starts_with("1,0,") && rows[1].starts_with("2,0,"));
-        assert_eq!(logged(&out), 2 * 600, "{algo}: one transition per tick");
+        // Every transition replay held is in the log, each episode's at most one per tick (an
+        // untrained policy may end one early at the wrench limit).
+        let transitions = ReplayLog::open(&out.join("replay.log")).unwrap().1.transitions;
+        let held: usize = rows[1].rsplit(',').next().unwrap().parse().unwrap();
+        assert_eq!(transitions.len(), held, "{algo}: the log and replay disagree");
+        for episode in [1, 2] {
+            let n = transitions.iter().filter(|t| t.episode == episode).count();
+            assert!((1..=600).contains(&n), "{algo}: episode {episode} has {n} transitions");
+        }
         let agent = checkpoint::load(&out.join("agent.ckpt")).unwrap();
         assert!(agent.updates() >= 1, "{algo}: no learner update ran");
         assert_eq!(agent.config().tasks, if algo == "mpo" { 1 } else { 7 });
@@ -145,15 +153,20 @@ fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_another_runs_replay()
     let status = peg(&[&short[..], &["--seed-expert-episodes", "2"]].concat(), &first).status().unwrap();
     assert!(status.success(), "{status}");
     let seeded = ReplayLog::open(&first.join("replay.log")).unwrap().1.transitions;
-    // Two expert episodes, marked as deterministic behaviour, then the agent's own.
-    assert_eq!(seeded.len(), 3 * 80);
-    assert_eq!(seeded.iter().filter(|t| t.log_behaviour > 1e29).count(), 2 * 80);
+    // Two noisy expert episodes (numbered from the top), each action with its Gaussian
+    // log-density (at most the peak of a 5-D Gaussian of the default 0.02), then the agent's own.
+    let expert: Vec<_> = seeded.iter().filter(|t| t.episode >= u64::from(u32::MAX - 1)).collect();
+    let own = seeded.len() - expert.len();
+    assert_eq!(expert.iter().filter(|t| t.last).count(), 2);
+    let peak = 5.0 * (-(0.02f32.ln()) - 0.918_938_5);
+    assert!(expert.iter().all(|t| t.log_behaviour.is_finite() && t.log_behaviour <= peak + 1e-3));
+    assert_eq!(own, 80, "the agent's episode");
 
     let second = scratch("reloaded");
     let status = peg(&[&short[..], &["--reload-replay", first.to_str().unwrap()]].concat(), &second).status().unwrap();
     assert!(status.success(), "{status}");
     let reloaded = ReplayLog::open(&second.join("replay.log")).unwrap().1.transitions;
-    assert_eq!(reloaded.len(), seeded.len() + 80);
+    assert_eq!(reloaded.len(), seeded.len() + own);
     assert_eq!(reloaded[..seeded.len()], seeded[..], "the reloaded transitions are the first run's");
     for dir in [first, second] {
         std::fs::remove_dir_all(dir).unwrap();

@@ -87,6 +87,24 @@ impl PolicySnapshot {
         act(&self.policy, self.dims, observation, task, mode, rng, &Default::default())
     }
 
+    /// The log-density of `action` (in the box's coordinates, as sampled) at `observation` under
+    /// task `task`'s policy: what off-policy corrections weigh another behaviour's actions by.
+    pub fn log_prob(&self, observation: &[f32], task: usize, action: &[f32]) -> Result<f32, Error> {
+        check_observation(self.dims, observation)?;
+        if task >= self.policy.tasks() || action.len() != self.dims.action {
+            return Err(Error::Input(format!(
+                "task {task} of {} or an action of {} values where the policy gives {}",
+                self.policy.tasks(),
+                action.len(),
+                self.dims.action
+            )));
+        }
+        let states = tensor::<Cpu, 2>(observation.to_vec(), [1, self.dims.observation], &Default::default());
+        let mixture = HostPolicy::new(self.policy.forward(states)).mixture(0, task)?;
+        let action: Vec<f64> = action.iter().map(|&x| f64::from(x)).collect();
+        Ok(mixture.log_prob(&action) as f32)
+    }
+
     /// Widths the policy takes and gives.
     pub fn dims(&self) -> Dims {
         self.dims

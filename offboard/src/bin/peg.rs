@@ -30,6 +30,8 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained agent: the policy's mean on the main task, with its flips.
     Eval(EvalArgs),
+    /// Collect episodes of a noisy behaviour into a replay log, for `peg train --reload-replay`.
+    Collect(CollectArgs),
     /// Draw a training run's figures: rewards.png and intentions.png from its metrics.csv,
     /// updates.png from its updates.csv.
     Plot {
@@ -48,6 +50,12 @@ enum Command {
 enum PolicyKind {
     /// The scripted expert.
     Scripted,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum CollectPolicy {
+    /// The scripted expert, with Gaussian noise on its actions.
+    Expert,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -166,6 +174,9 @@ struct TrainArgs {
     /// Scripted-expert episodes put into replay before learning.
     #[arg(long, default_value_t = 0)]
     seed_expert_episodes: u32,
+    /// Standard deviation of the seeding expert's Gaussian noise, in the action box [-1, 1].
+    #[arg(long, default_value_t = 0.02)]
+    expert_noise: f32,
     /// Start from the replay of an earlier run directory ("reloaded data").
     #[arg(long)]
     reload_replay: Option<PathBuf>,
@@ -175,6 +186,29 @@ struct TrainArgs {
     /// Replay segments per batch (default: the learner's, 128 of 4 steps).
     #[arg(long)]
     batch_segments: Option<usize>,
+    /// Learner updates between target-network updates (default: the paper's, 500 for SAC-X +
+    /// RHPO and 200 for MPO). A resumed run keeps the period it was started with.
+    #[arg(long)]
+    target_period: Option<u64>,
+}
+
+#[derive(Args)]
+struct CollectArgs {
+    /// Which behaviour acts.
+    #[arg(long, value_enum, default_value = "expert")]
+    policy: CollectPolicy,
+    /// Standard deviation of the Gaussian noise on each action, in the action box [-1, 1].
+    #[arg(long, default_value_t = 0.02)]
+    noise: f32,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 100)]
+    episodes: u32,
+    #[command(flatten)]
+    episode: EpisodeArgs,
+    /// Output directory for replay.log, episodes.jsonl and summary.json (must not hold a
+    /// replay.log).
+    #[arg(long, default_value = "runs/collect")]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -198,6 +232,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
+        Command::Collect(args) => collect(args),
         Command::Plot { run } => offboard::plots::plot_run(&run).map(|paths| {
             for p in paths {
                 println!("{}", p.display());
@@ -322,12 +357,19 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     config.checkpoint_every = args.checkpoint_every;
     config.update_metrics_every = args.update_metrics_every;
     config.seed_expert_episodes = args.seed_expert_episodes;
+    config.expert_noise = args.expert_noise;
     config.reload_replay = args.reload_replay;
     if let Some(n) = args.min_replay {
         config.learner.min_replay = n;
     }
     if let Some(n) = args.batch_segments {
         config.learner.batch_segments = n;
+    }
+    if let Some(n) = args.target_period {
+        if n == 0 {
+            return Err(Error::Usage("--target-period must be at least 1".into()));
+        }
+        config.learner.target_period = n;
     }
     let bar = ProgressBar::new(u64::from(args.episodes));
     bar.set_style(
@@ -352,6 +394,33 @@ fn train(args: TrainArgs) -> Result<(), Error> {
         summary.replay,
         config.out.display()
     );
+    Ok(())
+}
+
+fn collect(args: CollectArgs) -> Result<(), Error> {
+    let CollectPolicy::Expert = args.policy;
+    let config = offboard::collect::CollectConfig {
+        rig: args.episode.rig()?,
+        episodes: args.episodes,
+        seed: args.episode.seed,
+        orientation: args.episode.orientation.into(),
+        noise: args.noise,
+        out: args.out,
+    };
+    let bar = ProgressBar::new(u64::from(args.episodes));
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed_precise} (eta {eta})  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut successes = 0u32;
+    let summary = offboard::collect::collect(&config, |record| {
+        successes += u32::from(record.success);
+        bar.inc(1);
+        bar.set_message(format!("{successes} successes"));
+    })?;
+    bar.finish();
+    print!("{}", summary.table());
+    println!("wrote {}", config.out.join("replay.log").display());
     Ok(())
 }
 

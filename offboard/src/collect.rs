@@ -107,8 +107,9 @@ impl Policy for NoisyExpert {
     }
 }
 
-/// Episodes of the noisy expert as replay transitions, all seven rewards each (or the shaped
-/// reward alone when `shaped_only`), numbered from `first_episode`; with their records.
+/// The noisy expert's episodes for `requests`, each handed to `on_episode` with its record and
+/// its replay transitions (all seven rewards each, or the shaped reward alone when
+/// `shaped_only`), numbered by the requests' episode ids.
 pub fn noisy_expert_episodes(
     rig: &RigConfig,
     noise: f32,

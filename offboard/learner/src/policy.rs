@@ -90,17 +90,14 @@ impl PolicySnapshot {
     /// The log-density of `action` (in the box's coordinates, as sampled) at `observation` under
     /// task `task`'s policy: what off-policy corrections weigh another behaviour's actions by.
     pub fn log_prob(&self, observation: &[f32], task: usize, action: &[f32]) -> Result<f32, Error> {
-        check_observation(self.dims, observation)?;
-        if task >= self.policy.tasks() || action.len() != self.dims.action {
+        if action.len() != self.dims.action {
             return Err(Error::Input(format!(
-                "task {task} of {} or an action of {} values where the policy gives {}",
-                self.policy.tasks(),
+                "action has {} values, the policy gives {}",
                 action.len(),
                 self.dims.action
             )));
         }
-        let states = tensor::<Cpu, 2>(observation.to_vec(), [1, self.dims.observation], &Default::default());
-        let mixture = HostPolicy::new(self.policy.forward(states)).mixture(0, task)?;
+        let mixture = mixture_at(&self.policy, self.dims, observation, task, &Default::default())?;
         let action: Vec<f64> = action.iter().map(|&x| f64::from(x)).collect();
         Ok(mixture.log_prob(&action) as f32)
     }
@@ -121,18 +118,29 @@ pub(crate) fn act<B: Activations>(
     rng: &mut impl Rng,
     device: &B::Device,
 ) -> Result<Acted, Error> {
-    check_observation(dims, observation)?;
-    if task >= policy.tasks() {
-        return Err(Error::Input(format!("task {task} does not exist (the policy has {})", policy.tasks())));
-    }
-    let states = tensor::<B, 2>(observation.to_vec(), [1, dims.observation], device);
-    let mixture = HostPolicy::new(policy.forward(states)).mixture(0, task)?;
+    let mixture = mixture_at(policy, dims, observation, task, device)?;
     let action = match mode {
         ActMode::Sample => mixture.sample(rng),
         ActMode::Mean => mixture.mean(),
     };
     let log_prob = mixture.log_prob(&action) as f32;
     Ok(Acted { action: action.into_iter().map(|x| x as f32).collect(), log_prob })
+}
+
+/// Task `task`'s mixture at one observation, both checked first.
+fn mixture_at<B: Activations>(
+    policy: &MixturePolicy<B>,
+    dims: Dims,
+    observation: &[f32],
+    task: usize,
+    device: &B::Device,
+) -> Result<GaussianMixture, Error> {
+    check_observation(dims, observation)?;
+    if task >= policy.tasks() {
+        return Err(Error::Input(format!("task {task} does not exist (the policy has {})", policy.tasks())));
+    }
+    let states = tensor::<B, 2>(observation.to_vec(), [1, dims.observation], device);
+    HostPolicy::new(policy.forward(states)).mixture(0, task)
 }
 
 /// Refuses an observation of the wrong width or with a non-finite value.

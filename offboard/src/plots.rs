@@ -2,7 +2,7 @@
 //! moving mean over 50 episodes (`rewards.png`), and how often the scheduler chose each intention,
 //! over the same window (`intentions.png`); and from its `updates.csv` (when it has rows) the
 //! learner's own figures in `updates.png`: the critic's loss, the temperatures, every M-step KL
-//! as a fraction of its bound, and the line search's step fraction.
+//! as a fraction of its bound, and the KL multipliers.
 //!
 //! Text is drawn with DejaVu Sans from the system (Debian's fonts-dejavu-core), through plotters'
 //! pure-Rust glyph rasteriser.
@@ -175,12 +175,11 @@ fn plot_updates(run: &Path) -> Result<Option<PathBuf>, Error> {
         }
     }
     let loss = vec![("critic", against(column("critic_loss").unwrap_or_default()))];
-    let step = vec![("kept", against(column("step_fraction").unwrap_or_default()))];
     let panels = [
         ("Critic loss", "mean squared TD error", loss),
         ("Temperatures", "η per task", named("temperature_")),
         ("M-step KLs", "KL / its bound", kls),
-        ("Line search", "fraction of the step kept", step),
+        ("KL multipliers", "α per constraint", named("alpha_")),
     ];
     let path = run.join("updates.png");
     draw_panels(&path, &panels)?;

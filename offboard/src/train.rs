@@ -55,13 +55,22 @@ pub enum Algorithm {
     Mpo,
 }
 
+/// Updates between target-network updates in `peg train`. The paper's 500 (SAC-X + RHPO) and
+/// 200 (MPO) are for a learner that ran far more updates than one machine does in hours: the
+/// M-step's KLs are measured against the target, so the policy moves about one trust region
+/// per target period, and value propagates a few ticks per period. At 100, a run of 20,000
+/// updates has 200 target periods. A deviation from the paper, made for the update budget.
+pub const TARGET_PERIOD: u64 = 100;
+
 impl Algorithm {
-    /// The learner's default configuration for this algorithm.
+    /// The learner's default configuration for this algorithm: the paper's, except for the
+    /// target period ([`TARGET_PERIOD`]).
     pub fn learner(self) -> LearnerConfig {
-        match self {
+        let paper = match self {
             Self::SacxRhpo => LearnerConfig::sacx(TASKS),
             Self::Mpo => LearnerConfig::mpo(),
-        }
+        };
+        LearnerConfig { target_period: TARGET_PERIOD, ..paper }
     }
 
     /// The main task's index among the learner's tasks.

@@ -1,9 +1,8 @@
 //! `updates.csv`: what the learner's updates measured, every Nth update, so that a run shows why
 //! it learns or does not: the critic's loss, each task's temperature, every KL of the M-step
-//! beside its bound and its multiplier, and the fraction of the policy's step the KL line search
-//! kept.
+//! beside its bound and its multiplier.
 //!
-//! Columns: `update, critic_loss, mean_target, log_likelihood, step_fraction`, then per task
+//! Columns: `update, critic_loss, mean_target, log_likelihood`, then per task
 //! `temperature_T, kl_e_step_T, kl_categorical_T, alpha_categorical_T`, then per action dimension
 //! `kl_mean_D, alpha_mean_D, kl_std_D, alpha_std_D`, then the bounds `epsilon, epsilon_categorical,
 //! epsilon_mean, epsilon_std`.
@@ -23,7 +22,7 @@ pub const FILE: &str = "updates.csv";
 /// The header for `task_names` and `action_dims` action dimensions.
 pub fn header(task_names: &[&str], action_dims: usize) -> String {
     let mut columns: Vec<String> =
-        ["update", "critic_loss", "mean_target", "log_likelihood", "step_fraction"].map(String::from).to_vec();
+        ["update", "critic_loss", "mean_target", "log_likelihood"].map(String::from).to_vec();
     for task in task_names {
         for what in ["temperature", "kl_e_step", "kl_categorical", "alpha_categorical"] {
             columns.push(format!("{what}_{task}"));
@@ -40,7 +39,7 @@ pub fn header(task_names: &[&str], action_dims: usize) -> String {
 
 /// One row, in the order of [`header`].
 pub fn row(m: &UpdateMetrics, config: &LearnerConfig) -> String {
-    let mut values = vec![m.critic_loss, m.mean_target, m.log_likelihood, m.step_fraction];
+    let mut values = vec![m.critic_loss, m.mean_target, m.log_likelihood];
     for t in 0..m.temperature.len() {
         values.extend([m.temperature[t], m.kl_e_step[t], m.kl_categorical[t], m.alpha_categorical[t]]);
     }
@@ -116,7 +115,6 @@ pub(crate) fn example(updates: u64) -> UpdateMetrics {
         alpha_categorical: vec![10.0, 11.0],
         alpha_mean: vec![9.0],
         alpha_std: vec![1000.0],
-        step_fraction: if updates.is_multiple_of(2) { 1.0 } else { 0.5 },
     }
 }
 

@@ -42,7 +42,7 @@ use crate::config::{Dims, LearnerConfig};
 use crate::dual::Dual;
 use crate::host::{HostCritic, Scratch};
 use crate::mstep::{MStep, Multipliers, WeightedSamples, m_step, measured_kls};
-use crate::nets::{MixturePolicy, MultiHeadCritic, PolicyOutput, interpolate};
+use crate::nets::{MixturePolicy, MultiHeadCritic, PolicyOutput};
 use crate::policy::{ActMode, Acted, PolicySnapshot, act, host, tensor};
 use crate::replay::SegmentBatch;
 
@@ -76,8 +76,6 @@ pub struct UpdateMetrics {
     pub alpha_mean: Vec<f64>,
     /// The standard deviations' KL multipliers per action dimension, after their step.
     pub alpha_std: Vec<f64>,
-    /// Fraction of the policy's Adam step the KL line search kept.
-    pub step_fraction: f64,
 }
 
 /// The M-step's dual variables.
@@ -140,9 +138,6 @@ pub struct Agent<B: TrainBackend> {
     pub(crate) updates: u64,
     pub(crate) seed: u64,
 }
-
-/// Halvings the KL line search tries before it keeps the policy as it was.
-const LINE_SEARCH_HALVINGS: usize = 8;
 
 impl<B: TrainBackend> Agent<B> {
     /// A fresh agent for an environment of the given widths on `B`'s default device; `seed`
@@ -267,13 +262,13 @@ impl<B: TrainBackend> Agent<B> {
         let lr = self.config.learning_rate;
         let multipliers = self.duals.multipliers();
         let (critic, critic_optimizer) = (self.critic.clone(), &mut self.critic_optimizer);
-        let (policy, policy_optimizer, config) = (self.policy.clone(), &mut self.policy_optimizer, &self.config);
+        let (policy, policy_optimizer) = (self.policy.clone(), &mut self.policy_optimizer);
         let critic_states = Tensor::from_inner(step_states.clone());
         let critic_actions = Tensor::from_inner(actions);
-        let ((critic, critic_loss), (policy, m, step_fraction)) = rayon::join(
+        let ((critic, critic_loss), (policy, m)) = rayon::join(
             move || critic_step(critic, critic_optimizer, lr, critic_states, critic_actions, targets),
             move || {
-                policy_step(policy, policy_optimizer, config, &multipliers, step_states, target_at_steps, &weighted)
+                policy_step(policy, policy_optimizer, lr, &multipliers, step_states, target_at_steps, &weighted)
             },
         );
         self.critic = critic;
@@ -301,7 +296,6 @@ impl<B: TrainBackend> Agent<B> {
             alpha_categorical: values(&self.duals.categorical),
             alpha_mean: values(&self.duals.mean),
             alpha_std: values(&self.duals.std),
-            step_fraction,
         }
     }
 
@@ -391,52 +385,20 @@ fn critic_step<B: TrainBackend>(
 }
 
 /// The M-step at `states` (on the inner backend) against the target policy's outputs there,
-/// one Adam step of the policy, and the KL line search behind it ([`within_bounds`]): the
-/// accepted policy, the M-step's measurements and the fraction of the step kept.
+/// and one Adam step of the policy on its Lagrangian: the stepped policy and the M-step's
+/// measurements. Nothing else holds the policy within its bounds; the multipliers do, as in
+/// MPO and RHPO, so a KL may pass its bound for a while until its multiplier has risen.
 fn policy_step<B: TrainBackend>(
     policy: MixturePolicy<B>,
     optimizer: &mut PolicyOptimizer<B>,
-    config: &LearnerConfig,
+    learning_rate: f64,
     multipliers: &Multipliers,
     states: Tensor<Inner<B>, 2>,
     target: PolicyOutput<Inner<B>>,
     samples: &[WeightedSamples<B>],
-) -> (MixturePolicy<B>, MStep<B>, f64) {
-    let online = policy.forward(Tensor::from_inner(states.clone()));
-    let m = m_step(&online, &PolicyOutput::from_inner(target.clone()), samples, multipliers);
+) -> (MixturePolicy<B>, MStep<B>) {
+    let online = policy.forward(Tensor::from_inner(states));
+    let m = m_step(&online, &PolicyOutput::from_inner(target), samples, multipliers);
     let grads = GradientsParams::from_grads(m.loss.backward(), &policy);
-    let stepped = optimizer.step(config.learning_rate, policy.clone(), grads);
-    let (accepted, step_fraction) = within_bounds(config, policy, stepped, states, &target);
-    (accepted, m, step_fraction)
-}
-
-/// The largest fraction of the policy's step (1, ½, ¼, …) after which every decoupled KL to
-/// the target is within its bound at `states`, or no step at all: a backtracking line search
-/// behind the multipliers. Adam's first steps after a target update move by the full learning
-/// rate whatever the penalty, and at the paper's rate that alone can take σ several times
-/// past ε_Σ = 1e-5; and while the duals lag, the policy would drift past its bounds.
-fn within_bounds<B: TrainBackend>(
-    config: &LearnerConfig,
-    before: MixturePolicy<B>,
-    stepped: MixturePolicy<B>,
-    states: Tensor<Inner<B>, 2>,
-    target: &PolicyOutput<Inner<B>>,
-) -> (MixturePolicy<B>, f64) {
-    let bounds = [config.epsilon_categorical, config.epsilon_mean, config.epsilon_std];
-    let fits = |policy: &MixturePolicy<B>| {
-        let kls = measured_kls(&policy.valid().forward(states.clone()), target);
-        kls.iter().zip(bounds).all(|(kl, bound)| kl.iter().all(|&x| x <= bound))
-    };
-    if fits(&stepped) {
-        return (stepped, 1.0);
-    }
-    let mut beta = 1.0;
-    for _ in 0..LINE_SEARCH_HALVINGS {
-        beta *= 0.5;
-        let candidate = interpolate(&before, stepped.clone(), beta);
-        if fits(&candidate) {
-            return (candidate, beta);
-        }
-    }
-    (before, 0.0)
+    (optimizer.step(learning_rate, policy, grads), m)
 }

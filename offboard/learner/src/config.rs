@@ -36,7 +36,8 @@ pub struct LearnerConfig {
     pub epsilon_mean: f64,
     /// Bound on the standard deviations' KL per action dimension, ε_Σ.
     pub epsilon_std: f64,
-    /// Bound on each task's categorical KL, ε_α (RHPO; the paper does not state it).
+    /// Bound on each task's categorical KL, ε_α (RHPO; the paper does not state it). On the
+    /// learner's point-mass test, 1e-3 learns the goal and 1e-2 does not (`docs/learning/`).
     pub epsilon_categorical: f64,
     /// Starting temperature η.
     pub initial_temperature: f64,

@@ -7,9 +7,7 @@
 //! - [`MultiHeadCritic`]: SAC-X's critic: a shared torso over observation and action, one head per
 //!   task.
 
-use std::collections::HashMap;
-
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 
 use crate::Error;
@@ -334,44 +332,4 @@ impl<B: Activations> MultiHeadCritic<B> {
         let heads = self.heads.iter().map(|(hidden, out)| out.forward(hidden.forward(features.clone())));
         Tensor::cat(heads.collect(), 1)
     }
-}
-
-/// Collects a module's float parameters, flattened, by id.
-struct Parameters<B: Backend>(HashMap<ParamId, Tensor<B, 1>>);
-
-impl<B: Backend> ModuleVisitor<B> for Parameters<B> {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
-        let value = param.val();
-        let n = value.shape().num_elements();
-        self.0.insert(param.id, value.reshape([n]));
-    }
-}
-
-/// Moves each parameter of a module a fraction `beta` of the way from its value in `from`.
-struct Interpolate<B: Backend> {
-    from: HashMap<ParamId, Tensor<B, 1>>,
-    beta: f64,
-}
-
-impl<B: Backend> ModuleMapper<B> for Interpolate<B> {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<B, D>>) -> Param<Tensor<B, D>> {
-        let (id, to, mapper) = param.consume();
-        let value = match self.from.get(&id) {
-            Some(from) => {
-                let from = from.clone().reshape(to.dims());
-                // A new leaf: the blend is a parameter, not a function of the old ones.
-                (from.clone() + (to - from).mul_scalar(self.beta)).detach().require_grad()
-            }
-            None => to,
-        };
-        Param::from_mapped_value(id, value, mapper)
-    }
-}
-
-/// `from + beta (to − from)`, parameter by parameter, for two versions of one module (the same
-/// parameter ids, as before and after an optimiser step).
-pub fn interpolate<B: Backend, M: Module<B>>(from: &M, to: M, beta: f64) -> M {
-    let mut parameters = Parameters(HashMap::new());
-    from.visit(&mut parameters);
-    to.map(&mut Interpolate { from: parameters.0, beta })
 }

@@ -186,8 +186,9 @@ struct TrainArgs {
     /// Replay segments per batch (default: the learner's, 128 of 4 steps).
     #[arg(long)]
     batch_segments: Option<usize>,
-    /// Learner updates between target-network updates (default: the paper's, 500 for SAC-X +
-    /// RHPO and 200 for MPO). A resumed run keeps the period it was started with.
+    /// Learner updates between target-network updates (default 100, for both algorithms; the
+    /// paper's are 500 for SAC-X + RHPO and 200 for MPO). A resumed run keeps the period it was
+    /// started with.
     #[arg(long)]
     target_period: Option<u64>,
 }

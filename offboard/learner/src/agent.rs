@@ -267,9 +267,7 @@ impl<B: TrainBackend> Agent<B> {
         let critic_actions = Tensor::from_inner(actions);
         let ((critic, critic_loss), (policy, m)) = rayon::join(
             move || critic_step(critic, critic_optimizer, lr, critic_states, critic_actions, targets),
-            move || {
-                policy_step(policy, policy_optimizer, lr, &multipliers, step_states, target_at_steps, &weighted)
-            },
+            move || policy_step(policy, policy_optimizer, lr, &multipliers, step_states, target_at_steps, &weighted),
         );
         self.critic = critic;
         self.policy = policy;

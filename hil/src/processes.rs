@@ -159,7 +159,9 @@ pub struct ControllerOptions {
     pub tick_log: Option<PathBuf>,
     /// The bus in candump format.
     pub candump: Option<PathBuf>,
-    /// The runner's timing.
+    /// The controller's configuration (its deadlines time the runner).
+    pub controller: ControllerConfig,
+    /// The runner's own settings.
     pub runner: RunnerConfig,
 }
 
@@ -243,7 +245,7 @@ pub fn run_controller(spec: &BusSpec, options: &ControllerOptions) -> Result<Con
         tick_log.write_all(b"\n")?;
         Ok(())
     };
-    let config = ControllerConfig::default();
+    let config = options.controller.clone();
     let period = Duration::from_secs_f64(config.tick_period);
     let controller = Controller::new(config, RobotModel::sawyer_2f85()?)?;
     let realtime = request_realtime(40).to_string();

@@ -72,6 +72,19 @@ pub struct SuiteOptions {
     /// Under software emulation (the VM runner's TCG guest, `HIL_EMULATED` set): the guest is no
     /// real-time platform, so missed deadlines are reported but not held against the controller.
     pub emulated: bool,
+    /// A controller configuration file for every `hil-controller` of the suite, whose
+    /// thresholds the checks then hold it to (none: the defaults).
+    pub config: Option<PathBuf>,
+}
+
+impl SuiteOptions {
+    /// The configuration the suite's controllers run with.
+    fn controller(&self) -> Result<ControllerConfig, Error> {
+        Ok(match &self.config {
+            Some(path) => ControllerConfig::from_file(path)?,
+            None => ControllerConfig::default(),
+        })
+    }
 }
 
 /// One case's verdict.
@@ -122,6 +135,8 @@ impl Learner {
 /// What a case ran and recorded.
 struct CaseRun {
     emulated: bool,
+    /// The controller's configuration in this run.
+    config: ControllerConfig,
     learners: Vec<Vec<PolicyReport>>,
     ticks: Vec<TickRecord>,
     summary: ControllerSummary,
@@ -409,6 +424,9 @@ fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
     args.extend(["--listen".into(), "127.0.0.1:0".into(), "--learners".into(), case.learners.len().to_string()]);
     args.extend(["--tick-log".into(), s(&tick_log), "--candump".into(), s(&controller_log)]);
     args.extend(fault_args(&case.faults));
+    if let Some(config) = &options.config {
+        args.extend(["--config".into(), s(config)]);
+    }
     let mut controller = Process::spawn(bins, "hil-controller", &args, &dir.join("controller.err"))?;
     let (address, mut controller_out) = controller.listening()?;
     let mut learners = Vec::new();
@@ -437,6 +455,7 @@ fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
     let read = |p: &Path| -> Result<Vec<LogLine>, Error> { read_log(BufReader::new(std::fs::File::open(p)?)) };
     Ok(CaseRun {
         emulated: options.emulated,
+        config: options.controller()?,
         learners,
         ticks,
         summary,
@@ -508,7 +527,7 @@ fn check_stale_stop(run: &CaseRun) -> Result<String, String> {
     let lag = holds_from(ticks, armed)?;
     let end = end_reported(run, report)?;
     ensure(end.starts_with("fault:stalenode"), || format!("ended with {end}, not a stale-node fault"))?;
-    let stale = ControllerConfig::default().safety.stale_ticks as usize;
+    let stale = run.config.safety.stale_ticks as usize;
     let stopped_after = ticks.len() - 1 - armed;
     ensure(stopped_after <= stale + 1, || format!("stopped {stopped_after} ticks after the fault, limit {stale}"))?;
     Ok(format!("held {lag} tick(s) after the fault, stopped {stopped_after} ticks later with {end}, reported"))
@@ -631,7 +650,7 @@ fn check_watchdog(run: &CaseRun) -> Result<String, String> {
     }
     let end = end_reported(run, report)?;
     ensure(end == "watchdog", || format!("ended with {end}, not the watchdog"))?;
-    let k = ControllerConfig::default().safety.watchdog_ticks as usize;
+    let k = run.config.safety.watchdog_ticks as usize;
     let after = ticks.len() - first_late - bus_held;
     ensure(after <= k + 1, || format!("the watchdog fired {after} ticks after the first late action (K = {k})"))?;
     Ok(format!(

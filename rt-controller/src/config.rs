@@ -1,4 +1,10 @@
 //! Every tunable of the controller, with defaults that run (TOML, serde).
+//!
+//! A file holds any subset of the keys, in the tables below (`[action]`, `[ik]`, `[safety]`,
+//! `[deadlines]`); a missing key keeps its default, an unknown key is an error.
+//! `peg config --default` writes every key with its default value.
+
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -18,6 +24,8 @@ pub struct ControllerConfig {
     pub ik: IkConfig,
     /// Safety monitor.
     pub safety: SafetyConfig,
+    /// The runner's real-time windows within a tick, and its tick counts.
+    pub deadlines: DeadlineConfig,
     /// Grip force limit sent with every gripper command, N (the 2F-85 does 20–235 N). 20 N
     /// holds the 45 g peg against the 15 N wrench limit with margin; in the simulated cell, harder
     /// squeezes of a peg lying on the floor build spurious vertical contact forces.
@@ -32,6 +40,7 @@ impl Default for ControllerConfig {
             action: ActionLimits::default(),
             ik: IkConfig::default(),
             safety: SafetyConfig::default(),
+            deadlines: DeadlineConfig::default(),
             grip_force: 20.0,
         }
     }
@@ -144,12 +153,49 @@ impl Default for SafetyConfig {
     }
 }
 
+/// When, within a tick, the runner stops waiting; and its tick counts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DeadlineConfig {
+    /// Real time: how long after SYNC the runner waits at most for the nodes' state frames, s.
+    pub state_window: f64,
+    /// Real time: how long after SYNC the learner's action may arrive, s; more than the state
+    /// window, and short enough of the period to leave the tick its work.
+    pub action_deadline: f64,
+    /// Ticks a cell reset may take before the episode start is refused.
+    pub reset_timeout_ticks: u32,
+    /// Heartbeat period of the controller node, ticks.
+    pub heartbeat_ticks: u32,
+}
+
+impl Default for DeadlineConfig {
+    fn default() -> Self {
+        Self { state_window: 0.010, action_deadline: 0.040, reset_timeout_ticks: 100, heartbeat_ticks: 20 }
+    }
+}
+
 impl ControllerConfig {
     /// Parses a TOML document; missing keys take their defaults, unknown keys are errors.
     pub fn from_toml(text: &str) -> Result<Self, Error> {
         let config: Self = toml::from_str(text).map_err(|e| Error::Config(e.to_string()))?;
         config.validate()?;
         Ok(config)
+    }
+
+    /// Reads and validates a TOML file; every error names the file.
+    pub fn from_file(path: &Path) -> Result<Self, Error> {
+        let named = |e: &dyn core::fmt::Display| Error::Config(format!("{}: {e}", path.display()));
+        let text = std::fs::read_to_string(path).map_err(|e| named(&e))?;
+        Self::from_toml(&text).map_err(|e| match e {
+            Error::Config(message) => named(&message),
+            other => other,
+        })
+    }
+
+    /// The configuration as a TOML document that [`Self::from_toml`] reads back.
+    pub fn to_toml(&self) -> String {
+        // Plain numbers, strings and tables: serialising them cannot fail.
+        toml::to_string_pretty(self).unwrap_or_default()
     }
 
     /// Checks that every value is usable.
@@ -187,6 +233,17 @@ impl ControllerConfig {
         if self.episode_ticks == 0 || self.safety.watchdog_ticks == 0 || self.safety.stale_ticks == 0 {
             return Err(Error::Config("episode_ticks, watchdog_ticks and stale_ticks must be at least 1".into()));
         }
+        let d = &self.deadlines;
+        // Written so that NaN fails too.
+        if !(d.state_window > 0.0 && d.state_window < d.action_deadline && d.action_deadline < self.tick_period) {
+            return Err(Error::Config(format!(
+                "need 0 < deadlines.state_window ({} s) < deadlines.action_deadline ({} s) < tick_period ({} s)",
+                d.state_window, d.action_deadline, self.tick_period
+            )));
+        }
+        if d.reset_timeout_ticks == 0 || d.heartbeat_ticks == 0 {
+            return Err(Error::Config("deadlines.reset_timeout_ticks and heartbeat_ticks must be at least 1".into()));
+        }
         if !(20.0..=235.0).contains(&self.grip_force) {
             return Err(Error::Config(format!("grip_force must be within 20–235 N, got {}", self.grip_force)));
         }
@@ -207,6 +264,22 @@ mod tests {
     #[test]
     fn the_defaults_validate() {
         assert!(ControllerConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn the_defaults_written_out_read_back_the_same() {
+        let defaults = ControllerConfig::default();
+        assert_eq!(ControllerConfig::from_toml(&defaults.to_toml()).unwrap(), defaults);
+    }
+
+    #[test]
+    fn deadlines_out_of_order_or_past_the_period_are_refused() {
+        for (window, deadline) in [(0.0, 0.04), (0.04, 0.04), (0.01, 0.05), (f64::NAN, 0.04), (0.01, f64::NAN)] {
+            let mut config = ControllerConfig::default();
+            config.deadlines.state_window = window;
+            config.deadlines.action_deadline = deadline;
+            assert!(matches!(config.validate(), Err(Error::Config(_))), "window {window} deadline {deadline}");
+        }
     }
 
     #[test]

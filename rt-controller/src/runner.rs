@@ -24,30 +24,17 @@ use crate::controller::{Controller, TickInput, TickOutput};
 use crate::link::ControllerEnd;
 use crate::rt_heap;
 
-/// Timing of the runner.
+/// What the runner keeps besides the controller's own configuration (whose
+/// [`DeadlineConfig`](crate::config::DeadlineConfig) times it).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunnerConfig {
-    /// Ticks a cell reset may take before the episode start is refused.
-    pub reset_timeout_ticks: u32,
-    /// Heartbeat period of the controller node, ticks.
-    pub heartbeat_ticks: u32,
-    /// Real time: how long after SYNC the runner waits at most for the nodes' state frames.
-    pub state_window: Duration,
-    /// Real time: how long after SYNC the learner's action may arrive.
-    pub action_deadline: Duration,
     /// Real time: how many ticks of wake-up lateness and completion to keep for the percentiles.
     pub lateness_samples: usize,
 }
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self {
-            reset_timeout_ticks: 100,
-            heartbeat_ticks: 20,
-            state_window: Duration::from_millis(10),
-            action_deadline: Duration::from_millis(40),
-            lateness_samples: 1 << 16,
-        }
+        Self { lateness_samples: 1 << 16 }
     }
 }
 
@@ -93,7 +80,6 @@ pub struct TickReport {
 pub struct Runner<L: ControllerEnd> {
     controller: Controller,
     link: L,
-    config: RunnerConfig,
     snapshot: BusSnapshot,
     bus_tick: u32,
     handshaken: bool,
@@ -119,7 +105,6 @@ impl<L: ControllerEnd> Runner<L> {
         Self {
             controller,
             link,
-            config,
             snapshot: BusSnapshot::default(),
             bus_tick: 0,
             handshaken: false,
@@ -239,7 +224,7 @@ impl<L: ControllerEnd> Runner<L> {
         self.bus_tick = self.bus_tick.wrapping_add(1);
         self.snapshot.begin_tick(self.bus_tick);
         if let Episode::Resetting { start, sequence, since, sent } = self.episode {
-            if self.bus_tick.wrapping_sub(since) > self.config.reset_timeout_ticks {
+            if self.bus_tick.wrapping_sub(since) > self.controller.config().deadlines.reset_timeout_ticks {
                 self.episode = Episode::Idle;
                 self.reply(ControllerMsg::Rejected(RejectReason::ResetFailed))?;
             } else if !sent {
@@ -334,7 +319,7 @@ impl<L: ControllerEnd> Runner<L> {
         for frame in output.command_frames(self.bus_tick) {
             self.send_frame(bus, &frame)?;
         }
-        if self.bus_tick.is_multiple_of(self.config.heartbeat_ticks) {
+        if self.bus_tick.is_multiple_of(self.controller.config().deadlines.heartbeat_ticks) {
             self.send_frame(bus, &Frame::Heartbeat { node: Node::Controller, state: NmtState::Operational })?;
         }
         if output.end.is_some() {
@@ -396,6 +381,9 @@ impl<L: ControllerEnd> Runner<L> {
     ) -> Result<TimingReport, Error> {
         self.controller.warm_up();
         let period_ns = period.as_nanos() as u64;
+        let windows = &self.controller.config().deadlines;
+        let (state_window, action_deadline) =
+            (Duration::from_secs_f64(windows.state_window), Duration::from_secs_f64(windows.action_deadline));
         let mut deadline = clock::now_ns() + period_ns;
         self.lateness.clear();
         self.completion.clear();
@@ -404,7 +392,7 @@ impl<L: ControllerEnd> Runner<L> {
             clock::sleep_until_ns(deadline);
             self.lateness.record(clock::now_ns().saturating_sub(deadline));
             self.begin_tick(bus)?;
-            let state_by = deadline + self.config.state_window.as_nanos() as u64;
+            let state_by = deadline + state_window.as_nanos() as u64;
             loop {
                 self.read_bus(bus)?;
                 if self.snapshot.complete() || clock::now_ns() >= state_by {
@@ -413,7 +401,7 @@ impl<L: ControllerEnd> Runner<L> {
                 std::thread::sleep(Duration::from_micros(200));
             }
             self.sense(bus)?;
-            let action_by = deadline + self.config.action_deadline.as_nanos() as u64;
+            let action_by = deadline + action_deadline.as_nanos() as u64;
             self.wait_for_action(Duration::from_nanos(action_by.saturating_sub(clock::now_ns())))?;
             let report = self.finish_tick(bus)?;
             let done = clock::now_ns().saturating_sub(deadline);

@@ -3,7 +3,6 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::time::Duration;
 
 use clap::Parser;
 use hil::faults::FaultPlan;
@@ -30,13 +29,18 @@ struct Cli {
     /// Log the bus in candump format.
     #[arg(long)]
     candump: Option<PathBuf>,
-    /// How long after SYNC the nodes' state may take, ms.
-    #[arg(long, default_value_t = 10)]
-    state_window_ms: u64,
-    /// How long after SYNC the learner's action may take, ms: more than the state window, and
-    /// short enough of the 50 ms period to leave the tick its work.
-    #[arg(long, default_value_t = 40)]
-    action_deadline_ms: u64,
+    /// Controller configuration (TOML: limits, thresholds, deadlines; `peg config --default`
+    /// writes the defaults), validated before anything moves.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// How long after SYNC the nodes' state may take, ms (default: the configuration's, 10).
+    #[arg(long)]
+    state_window_ms: Option<u64>,
+    /// How long after SYNC the learner's action may take, ms (default: the configuration's,
+    /// 40): more than the state window, and short enough of the period to leave the tick its
+    /// work.
+    #[arg(long)]
+    action_deadline_ms: Option<u64>,
     /// Fault: drop each received frame with this probability.
     #[arg(long, default_value_t = 0.0)]
     drop: f64,
@@ -79,20 +83,21 @@ fn probability(name: &str, p: f64) -> Result<f64, hil::Error> {
     }
 }
 
-/// The runner's timing from the two windows, which must fall in order within the tick.
-fn runner_config(state_window_ms: u64, action_deadline_ms: u64) -> Result<RunnerConfig, hil::Error> {
-    let period_ms = ControllerConfig::default().tick_period * 1e3;
-    if state_window_ms >= action_deadline_ms || action_deadline_ms as f64 >= period_ms {
-        return Err(hil::Error::Process(format!(
-            "need --state-window-ms ({state_window_ms}) < --action-deadline-ms ({action_deadline_ms}) < the \
-             {period_ms} ms period"
-        )));
+/// The controller's configuration: the file's (or the defaults), with the two windows given
+/// on the command line in its place; validated as a whole.
+fn controller_config(cli: &Cli) -> Result<ControllerConfig, hil::Error> {
+    let mut config = match &cli.config {
+        Some(path) => ControllerConfig::from_file(path)?,
+        None => ControllerConfig::default(),
+    };
+    if let Some(ms) = cli.state_window_ms {
+        config.deadlines.state_window = ms as f64 * 1e-3;
     }
-    Ok(RunnerConfig {
-        state_window: Duration::from_millis(state_window_ms),
-        action_deadline: Duration::from_millis(action_deadline_ms),
-        ..RunnerConfig::default()
-    })
+    if let Some(ms) = cli.action_deadline_ms {
+        config.deadlines.action_deadline = ms as f64 * 1e-3;
+    }
+    config.validate()?;
+    Ok(config)
 }
 
 fn main() -> std::process::ExitCode {
@@ -115,7 +120,8 @@ fn main() -> std::process::ExitCode {
             fault_seed: cli.fault_seed,
             tick_log: cli.tick_log.clone(),
             candump: cli.candump.clone(),
-            runner: runner_config(cli.state_window_ms, cli.action_deadline_ms)?,
+            controller: controller_config(&cli)?,
+            runner: RunnerConfig::default(),
         };
         let summary = hil::processes::run_controller(&cli.bus.spec(), &options)?;
         println!("summary {}", serde_json::to_string(&summary).map_err(std::io::Error::from)?);

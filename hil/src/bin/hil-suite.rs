@@ -25,11 +25,18 @@ struct Cli {
     /// Run only the cases whose name contains this.
     #[arg(long)]
     only: Option<String>,
+    /// Controller configuration (TOML) for every controller of the suite; checked before any
+    /// case starts.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = (|| -> Result<bool, hil::Error> {
+        if let Some(path) = &cli.config {
+            rt_controller::ControllerConfig::from_file(path)?;
+        }
         let topology = match (cli.udp, cli.robot_udp) {
             (true, _) => Topology::Udp,
             (false, robot) => {
@@ -43,7 +50,14 @@ fn main() -> std::process::ExitCode {
         let exe = std::env::current_exe()?;
         let bin_dir = exe.parent().map(PathBuf::from).unwrap_or_default();
         let emulated = std::env::var_os("HIL_EMULATED").is_some();
-        let options = SuiteOptions { topology, bin_dir, out: cli.out.clone(), only: cli.only.clone(), emulated };
+        let options = SuiteOptions {
+            topology,
+            bin_dir,
+            out: cli.out.clone(),
+            only: cli.only.clone(),
+            emulated,
+            config: cli.config.clone(),
+        };
         Ok(hil::suite::run(&options).iter().all(|r| r.passed))
     })();
     match result {

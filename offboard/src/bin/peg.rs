@@ -8,6 +8,7 @@ use std::time::Instant;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use protocol::link::OrientationRequest;
+use rt_controller::ControllerConfig;
 
 use offboard::Error;
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
@@ -43,6 +44,15 @@ enum Command {
     Replay {
         /// A file written by `peg run --record`.
         file: PathBuf,
+    },
+    /// The controller's configuration: write the defaults, or check a file.
+    Config {
+        /// Print every key with its default value (TOML, for `--config`).
+        #[arg(long, conflicts_with = "check", required_unless_present = "check")]
+        default: bool,
+        /// Read and validate this file, and print the configuration it gives.
+        #[arg(long)]
+        check: Option<PathBuf>,
     },
 }
 
@@ -85,19 +95,29 @@ struct EpisodeArgs {
     /// Initial tip orientation.
     #[arg(long, value_enum, default_value = "random")]
     orientation: Orientation,
-    /// Ticks per episode (20 per second).
-    #[arg(long, default_value_t = 600)]
-    episode_ticks: u32,
+    /// Ticks per episode, 20 per second (default: the configuration's, 600).
+    #[arg(long)]
+    episode_ticks: Option<u32>,
+    /// Controller configuration (TOML: limits, thresholds, deadlines; `peg config --default`
+    /// writes the defaults), validated before anything moves.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 impl EpisodeArgs {
-    /// The cell, controller and link with these episodes' length.
+    /// The cell, controller and link: the controller from `--config` (or the defaults), with
+    /// `--episode-ticks` in place of its episode length.
     fn rig(&self) -> Result<RigConfig, Error> {
-        if self.episode_ticks == 0 {
-            return Err(Error::Usage("--episode-ticks must be at least 1".into()));
-        }
         let mut rig = RigConfig::default();
-        rig.controller.episode_ticks = self.episode_ticks;
+        if let Some(path) = &self.config {
+            rig.controller = ControllerConfig::from_file(path)?;
+        }
+        if let Some(ticks) = self.episode_ticks {
+            if ticks == 0 {
+                return Err(Error::Usage("--episode-ticks must be at least 1".into()));
+            }
+            rig.controller.episode_ticks = ticks;
+        }
         Ok(rig)
     }
 }
@@ -242,6 +262,7 @@ fn main() -> ExitCode {
         Command::Replay { file } => offboard::recording::replay(&file).map(|report| {
             println!("{report}");
         }),
+        Command::Config { default: _, check } => config(check),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -339,6 +360,16 @@ fn run(args: RunArgs) -> Result<(), Error> {
         );
     }
     println!("wrote {}", args.out.join("summary.json").display());
+    Ok(())
+}
+
+/// Prints the defaults, or the configuration `check` gives once validated.
+fn config(check: Option<PathBuf>) -> Result<(), Error> {
+    let config = match check {
+        Some(path) => ControllerConfig::from_file(&path)?,
+        None => ControllerConfig::default(),
+    };
+    print!("{}", config.to_toml());
     Ok(())
 }
 

@@ -1,0 +1,89 @@
+//! `peg config` and `--config FILE`: the defaults written out run as they are, a file's values
+//! reach the controller, and a bad file is refused, naming it, before anything moves.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("peg-config-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn peg(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_peg")).args(args).output().unwrap()
+}
+
+/// `peg run` of one scripted episode with `extra` arguments, into `out`.
+fn run(out: &Path, extra: &[&str]) -> Output {
+    let out = out.to_str().unwrap();
+    peg(&[&["run", "--episodes", "1", "--full-episodes", "--out", out], extra].concat())
+}
+
+/// The episode's end tick from a `peg run` output directory.
+fn end_tick(out: &Path) -> u64 {
+    let line = std::fs::read_to_string(out.join("episodes.jsonl")).unwrap();
+    let record: serde_json::Value = serde_json::from_str(line.lines().next().unwrap()).unwrap();
+    record["end_tick"].as_u64().unwrap()
+}
+
+#[test]
+fn the_written_defaults_run_and_a_files_values_reach_the_controller() {
+    let dir = scratch("defaults");
+    let defaults = peg(&["config", "--default"]);
+    assert!(defaults.status.success(), "{}", String::from_utf8_lossy(&defaults.stderr));
+    let text = String::from_utf8(defaults.stdout).unwrap();
+    for table in ["[action]", "[ik]", "[safety]", "[deadlines]"] {
+        assert!(text.contains(table), "the defaults lack {table}:\n{text}");
+    }
+    let file = dir.join("controller.toml");
+    std::fs::write(&file, text.replace("episode_ticks = 600", "episode_ticks = 25")).unwrap();
+    let checked = peg(&["config", "--check", file.to_str().unwrap()]);
+    assert!(checked.status.success() && String::from_utf8_lossy(&checked.stdout).contains("episode_ticks = 25"));
+
+    let out = dir.join("from-file");
+    let ran = run(&out, &["--config", file.to_str().unwrap()]);
+    assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+    assert_eq!(end_tick(&out), 25, "the file's episode length");
+    // The command line's episode length wins over the file's.
+    let out = dir.join("overridden");
+    let ran = run(&out, &["--config", file.to_str().unwrap(), "--episode-ticks", "12"]);
+    assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+    assert_eq!(end_tick(&out), 12);
+}
+
+#[test]
+fn a_bad_configuration_is_refused_naming_the_file_before_anything_runs() {
+    let dir = scratch("bad");
+    let cases: &[(&str, &str)] = &[
+        ("unknown-key", "episode_tick = 600\n"),
+        ("nan", "[safety]\nforce_limit = nan\n"),
+        ("huge", "[action]\nmax_linear_speed = 1e400\n"),
+        ("wrong-type", "episode_ticks = \"six hundred\"\n"),
+        ("deadlines-out-of-order", "[deadlines]\nstate_window = 0.045\naction_deadline = 0.040\n"),
+        ("not-toml", "\u{0}\u{1}garbage ==\n"),
+        ("empty-workspace", "[ik.workspace]\nmin = [0.5, 0.0, 0.1]\nmax = [0.5, 0.4, 0.5]\n"),
+    ];
+    let mut files: Vec<(String, PathBuf)> = cases
+        .iter()
+        .map(|(name, text)| {
+            let file = dir.join(format!("{name}.toml"));
+            std::fs::write(&file, text).unwrap();
+            (name.to_string(), file)
+        })
+        .collect();
+    files.push(("missing".into(), dir.join("no-such-file.toml")));
+    files.push(("a-directory".into(), dir.clone()));
+    for (name, file) in files {
+        let out = dir.join(format!("out-{name}"));
+        let ran = run(&out, &["--config", file.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&ran.stderr);
+        assert!(!ran.status.success(), "{name}: accepted");
+        assert!(stderr.contains(file.to_str().unwrap()), "{name}: the error does not name the file: {stderr}");
+        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+        assert!(!out.join("episodes.jsonl").exists(), "{name}: episodes ran");
+        let checked = peg(&["config", "--check", file.to_str().unwrap()]);
+        assert!(!checked.status.success(), "{name}: peg config --check accepted it");
+    }
+}

@@ -23,7 +23,7 @@ use crate::rig::{PolicyFactory, RigConfig, run_episodes};
 /// What to evaluate, and how.
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
-    /// The agent checkpoint.
+    /// The agent checkpoint, or a policy file exported from one.
     pub checkpoint: PathBuf,
     /// Episodes.
     pub episodes: u32,
@@ -73,11 +73,11 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
     if config.episodes == 0 {
         return Err(Error::Usage("--episodes must be at least 1".into()));
     }
-    let agent = checkpoint::load(&config.checkpoint)?;
+    let policy = checkpoint::load_policy(&config.checkpoint)?;
     // SAC-X acts with its main intention throughout; MPO has only its one task.
-    let main = if agent.config().tasks > Task::Insert.index() { Task::Insert.index() } else { 0 };
+    let main = if policy.tasks() > Task::Insert.index() { Task::Insert.index() } else { 0 };
     let shared = Arc::new(Mutex::new(ActorShared {
-        snapshot: agent.snapshot()?,
+        snapshot: policy,
         plans: VecDeque::from([vec![main]]),
         steps: Default::default(),
     }));

@@ -1,4 +1,4 @@
-//! `peg train` and `peg eval` end to end on the real cell: both algorithms, and a run killed with
+//! `peg train`, `peg eval` and `peg export` end to end on the real cell: both algorithms, and a run killed with
 //! SIGKILL that `--resume` continues from its last checkpoint with all of its replay.
 
 use std::path::{Path, PathBuf};
@@ -93,6 +93,30 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
             serde_json::from_str(&std::fs::read_to_string(eval_out.join("flips.json")).unwrap()).unwrap();
         assert_eq!(flips["episodes"].as_array().unwrap().len(), 1);
         assert!(flips["drops"].is_u64() && flips["pokes"].is_u64());
+
+        // The policy exported alone is smaller and evaluates exactly as the checkpoint does.
+        let policy = out.join("policy.pol");
+        let status = Command::new(env!("CARGO_BIN_EXE_peg"))
+            .args(["export", "--checkpoint"])
+            .arg(out.join("agent.ckpt"))
+            .arg("--out")
+            .arg(&policy)
+            .status()
+            .unwrap();
+        assert!(status.success(), "{algo} export: {status}");
+        let size = |p: &Path| std::fs::metadata(p).unwrap().len();
+        assert!(size(&policy) * 4 < size(&out.join("agent.ckpt")), "{algo}: the policy file is not smaller");
+        let from_policy = out.join("eval-policy");
+        let status = Command::new(env!("CARGO_BIN_EXE_peg"))
+            .args(["eval", "--episodes", "1", "--orientation", "wrong", "--checkpoint"])
+            .arg(&policy)
+            .arg("--out")
+            .arg(&from_policy)
+            .status()
+            .unwrap();
+        assert!(status.success(), "{algo} eval of the policy file: {status}");
+        let episodes = |dir: &Path| std::fs::read_to_string(dir.join("episodes.jsonl")).unwrap();
+        assert_eq!(episodes(&from_policy), episodes(&eval_out), "{algo}: the policy file acts differently");
         std::fs::remove_dir_all(&out).unwrap();
     }
 }

@@ -1,9 +1,13 @@
 //! The agent's checkpoint: everything [`Agent`] needs to continue training bit for bit (replay
-//! is persisted on its own, in [`crate::replay_log`]).
+//! is persisted on its own, in [`crate::replay_log`]); and the policy file: the online policy
+//! alone, for evaluating or acting (about a sixteenth of a checkpoint's size).
 //!
 //! ```text
-//! checkpoint := MAGIC ("PEGAGNT" + version digit) | body: postcard(Checkpoint) | crc32(body): u32 LE
+//! checkpoint  := "PEGAGNT" version | body: postcard(Checkpoint) | crc32(body): u32 LE
+//! policy file := "PEGPLCY" version | body: postcard(PolicyFile) | crc32(body): u32 LE
 //! ```
+//!
+//! (`version` is one ASCII digit.)
 //!
 //! Parameters are recorded at full precision, independent of the backend, so a checkpoint
 //! written while training on one backend loads on any other. Where the bytes go (atomically,
@@ -19,13 +23,85 @@ use crate::Error;
 use crate::agent::{Agent, Duals};
 use crate::backend::TrainBackend;
 use crate::config::{Dims, LearnerConfig};
-use crate::policy::{Bytes, load_bytes, record_bytes};
+use crate::nets::PolicyNetConfig;
+use crate::policy::{Bytes, PolicySnapshot, load_bytes, record_bytes};
 use crate::replay_log::crc32;
 
 /// What every checkpoint starts with, before its version digit.
 const MAGIC_STEM: &[u8; 7] = b"PEGAGNT";
-/// The format this build writes and reads.
+/// The checkpoint format this build writes and reads.
 pub const VERSION: u8 = 1;
+/// What every policy file starts with, before its version digit.
+const POLICY_STEM: &[u8; 7] = b"PEGPLCY";
+/// The policy file format this build writes and reads.
+pub const POLICY_VERSION: u8 = 1;
+
+/// Whether `bytes` are a policy file (of any version) rather than a checkpoint.
+pub fn is_policy_file(bytes: &[u8]) -> bool {
+    bytes.starts_with(POLICY_STEM)
+}
+
+/// `stem`, the version digit, `body` and the body's checksum.
+fn frame(stem: &[u8; 7], version: u8, body: &[u8]) -> Vec<u8> {
+    let mut bytes = Vec::with_capacity(stem.len() + 1 + body.len() + 4);
+    bytes.extend_from_slice(stem);
+    bytes.push(b'0' + version);
+    bytes.extend_from_slice(body);
+    bytes.extend_from_slice(&crc32(body).to_le_bytes());
+    bytes
+}
+
+/// The body of bytes [`frame`] wrote with `stem` and `version`; errors call the file `noun`
+/// ("checkpoint", "policy file").
+fn unframe<'a>(bytes: &'a [u8], stem: &[u8; 7], version: u8, noun: &str) -> Result<&'a [u8], Error> {
+    let bad = |message: String| Error::Checkpoint(message);
+    let header = stem.len() + 1;
+    if bytes.len() < header + 4 || &bytes[..stem.len()] != stem {
+        return Err(bad(format!("not a {noun} of this project")));
+    }
+    let found = bytes[stem.len()].wrapping_sub(b'0');
+    if found != version {
+        let age = if found < version { "an older" } else { "a newer" };
+        return Err(bad(format!("{age} {noun} format (version {found}); this build reads version {version}")));
+    }
+    let (body, crc) = bytes[header..].split_at(bytes.len() - header - 4);
+    if crc32(body).to_le_bytes() != crc {
+        return Err(bad("checksum mismatch: the file is damaged".into()));
+    }
+    Ok(body)
+}
+
+/// What a policy file holds.
+#[derive(Serialize, Deserialize)]
+struct PolicyFile {
+    config: PolicyNetConfig,
+    tasks: usize,
+    dims: Dims,
+    updates: u64,
+    policy: Vec<u8>,
+}
+
+impl PolicySnapshot {
+    /// The policy as a policy file's bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, Error> {
+        let file = PolicyFile {
+            config: self.config().clone(),
+            tasks: self.tasks(),
+            dims: self.dims(),
+            updates: self.updates,
+            policy: record_bytes(self.network().clone())?,
+        };
+        let body = postcard::to_stdvec(&file).map_err(|e| Error::Checkpoint(format!("encoding: {e}")))?;
+        Ok(frame(POLICY_STEM, POLICY_VERSION, &body))
+    }
+
+    /// A policy from bytes written by [`PolicySnapshot::to_bytes`].
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, Error> {
+        let body = unframe(bytes, POLICY_STEM, POLICY_VERSION, "policy file")?;
+        let file: PolicyFile = postcard::from_bytes(body).map_err(|e| Error::Checkpoint(format!("unreadable: {e}")))?;
+        Self::from_record(&file.config, file.tasks, file.dims, file.updates, file.policy)
+    }
+}
 
 /// What a checkpoint holds.
 #[derive(Serialize, Deserialize)]
@@ -67,33 +143,14 @@ impl<B: TrainBackend> Agent<B> {
                 .map_err(encode_error)?,
         };
         let body = postcard::to_stdvec(&checkpoint).map_err(|e| Error::Checkpoint(format!("encoding: {e}")))?;
-        let mut bytes = Vec::with_capacity(MAGIC_STEM.len() + 1 + body.len() + 4);
-        bytes.extend_from_slice(MAGIC_STEM);
-        bytes.push(b'0' + VERSION);
-        bytes.extend_from_slice(&body);
-        bytes.extend_from_slice(&crc32(&body).to_le_bytes());
-        Ok(bytes)
+        Ok(frame(MAGIC_STEM, VERSION, &body))
     }
 
     /// An agent from bytes written by [`Agent::to_bytes`] (on any backend), on `B`'s default
     /// device.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Error> {
         let bad = |message: String| Error::Checkpoint(message);
-        let header = MAGIC_STEM.len() + 1;
-        if bytes.len() < header + 4 || &bytes[..MAGIC_STEM.len()] != MAGIC_STEM {
-            return Err(bad("not an agent checkpoint".into()));
-        }
-        let version = bytes[MAGIC_STEM.len()].wrapping_sub(b'0');
-        if version != VERSION {
-            let age = if version < VERSION { "an older" } else { "a newer" };
-            return Err(bad(format!(
-                "{age} checkpoint format (version {version}); this build reads version {VERSION}"
-            )));
-        }
-        let (body, crc) = bytes[header..].split_at(bytes.len() - header - 4);
-        if crc32(body).to_le_bytes() != crc {
-            return Err(bad("checksum mismatch: the checkpoint is damaged".into()));
-        }
+        let body = unframe(bytes, MAGIC_STEM, VERSION, "checkpoint")?;
         let c: Checkpoint = postcard::from_bytes(body).map_err(|e| bad(format!("unreadable: {e}")))?;
         let mut agent = Self::new(c.config, c.dims, c.seed)?;
         let device = agent.device.clone();

@@ -46,6 +46,8 @@ impl Acted {
 #[derive(Debug, Clone)]
 pub struct PolicySnapshot {
     policy: MixturePolicy<Cpu>,
+    config: PolicyNetConfig,
+    tasks: usize,
     dims: Dims,
     /// Learner updates done when the snapshot was taken.
     pub updates: u64,
@@ -76,10 +78,21 @@ impl PolicySnapshot {
         dims: Dims,
         updates: u64,
     ) -> Result<Self, Error> {
+        Self::from_record(config, tasks, dims, updates, record_bytes(policy)?)
+    }
+
+    /// A policy of shape `config` with the parameters `record` (from [`record_bytes`]).
+    pub(crate) fn from_record(
+        config: &PolicyNetConfig,
+        tasks: usize,
+        dims: Dims,
+        updates: u64,
+        record: Vec<u8>,
+    ) -> Result<Self, Error> {
         let device = Default::default();
         let fresh = MixturePolicy::<Cpu>::new(config, dims.observation, dims.action, tasks, &device);
-        let policy = load_bytes(fresh, record_bytes(policy)?, &device)?;
-        Ok(Self { policy, dims, updates })
+        let policy = load_bytes(fresh, record, &device)?;
+        Ok(Self { policy, config: config.clone(), tasks, dims, updates })
     }
 
     /// An action for `observation` under task `task`'s policy.
@@ -105,6 +118,21 @@ impl PolicySnapshot {
     /// Widths the policy takes and gives.
     pub fn dims(&self) -> Dims {
         self.dims
+    }
+
+    /// Tasks the policy serves (one categorical head each).
+    pub fn tasks(&self) -> usize {
+        self.tasks
+    }
+
+    /// The network's shape.
+    pub fn config(&self) -> &PolicyNetConfig {
+        &self.config
+    }
+
+    /// The network.
+    pub(crate) fn network(&self) -> &MixturePolicy<Cpu> {
+        &self.policy
     }
 }
 

@@ -247,16 +247,32 @@ fn a_saved_and_loaded_checkpoint_acts_identically() {
     let bytes = agent.to_bytes().unwrap();
     let loaded = Agent::<CpuTrain>::from_bytes(&bytes).unwrap();
     assert_eq!(loaded.updates(), 20);
-    let (a, b) = (agent.snapshot().unwrap(), loaded.snapshot().unwrap());
-    for i in 0..20 {
-        let obs = [(i as f32 / 10.0) - 1.0, 0.5 - (i as f32 / 20.0)];
-        for task in 0..TASKS {
-            let mean = |s: &PolicySnapshot| s.act(&obs, task, ActMode::Mean, &mut SmallRng::seed_from_u64(0)).unwrap();
-            assert_eq!(mean(&a), mean(&b), "mean action differs after loading");
-            let sample =
-                |s: &PolicySnapshot| s.act(&obs, task, ActMode::Sample, &mut SmallRng::seed_from_u64(i)).unwrap();
-            assert_eq!(sample(&a), sample(&b), "sampled action differs after loading");
+    let policy_bytes = agent.snapshot().unwrap().to_bytes().unwrap();
+    let policy_file = PolicySnapshot::from_bytes(&policy_bytes).unwrap();
+    assert_eq!((policy_file.updates, policy_file.tasks(), policy_file.dims()), (20, TASKS, DIMS));
+    let a = agent.snapshot().unwrap();
+    for b in [loaded.snapshot().unwrap(), policy_file] {
+        for i in 0..20 {
+            let obs = [(i as f32 / 10.0) - 1.0, 0.5 - (i as f32 / 20.0)];
+            for task in 0..TASKS {
+                let mean =
+                    |s: &PolicySnapshot| s.act(&obs, task, ActMode::Mean, &mut SmallRng::seed_from_u64(0)).unwrap();
+                assert_eq!(mean(&a), mean(&b), "mean action differs after loading");
+                let sample =
+                    |s: &PolicySnapshot| s.act(&obs, task, ActMode::Sample, &mut SmallRng::seed_from_u64(i)).unwrap();
+                assert_eq!(sample(&a), sample(&b), "sampled action differs after loading");
+            }
         }
+    }
+    // A damaged or foreign policy file is refused, and neither kind of file passes for the other.
+    let refused = |b: &[u8]| PolicySnapshot::from_bytes(b).err().expect("a bad policy file loaded").to_string();
+    let mut damaged_policy = policy_bytes.clone();
+    damaged_policy[policy_bytes.len() / 2] ^= 0x10;
+    assert!(refused(&damaged_policy).contains("checksum"), "{}", refused(&damaged_policy));
+    assert!(refused(&bytes).contains("not a policy file"), "{}", refused(&bytes));
+    assert!(Agent::<CpuTrain>::from_bytes(&policy_bytes).is_err(), "a policy file loaded as an agent");
+    for cut in [0, 7, 8, 11, policy_bytes.len() - 1] {
+        assert!(!refused(&policy_bytes[..cut]).is_empty());
     }
     // A damaged checkpoint is refused with a clear error, not loaded or panicked on.
     let mut damaged = bytes.clone();

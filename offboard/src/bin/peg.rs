@@ -45,6 +45,15 @@ enum Command {
         /// A file written by `peg run --record`.
         file: PathBuf,
     },
+    /// Write a trained agent's policy alone to a policy file, for `peg eval --checkpoint`.
+    Export {
+        /// An agent checkpoint (`agent.ckpt` of a `peg train` run).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The policy file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The controller's configuration: write the defaults, or check a file.
     Config {
         /// Print every key with its default value (TOML, for `--config`).
@@ -234,7 +243,8 @@ struct CollectArgs {
 
 #[derive(Args)]
 struct EvalArgs {
-    /// An agent checkpoint (`agent.ckpt` of a `peg train` run).
+    /// An agent checkpoint (`agent.ckpt` of a `peg train` run), or a policy file from
+    /// `peg export`.
     #[arg(long)]
     checkpoint: PathBuf,
     /// Number of episodes.
@@ -261,6 +271,10 @@ fn main() -> ExitCode {
         }),
         Command::Replay { file } => offboard::recording::replay(&file).map(|report| {
             println!("{report}");
+        }),
+        Command::Export { checkpoint, out } => offboard::checkpoint::export_policy(&checkpoint, &out).map(|policy| {
+            let size = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+            println!("wrote {} ({size} bytes; the policy after {} updates)", out.display(), policy.updates);
         }),
         Command::Config { default: _, check } => config(check),
     };

@@ -16,13 +16,13 @@ pub const CELL_DIMS: Dims = Dims { observation: STACKED, action: ACTION_DIM };
 
 /// Writes `agent` to `path` atomically: a temporary file beside it, synced, then renamed.
 pub fn save(agent: &Agent<Train>, path: &Path) -> Result<(), Error> {
-    write_atomic(path, &agent.to_bytes()?).map_err(|e| name_path(e, path))
+    write_atomic(path, &agent.to_bytes()?)
 }
 
 /// Loads the agent that [`save`] wrote to `path`, for this cell: it must take this build's
 /// observation features and give its actions.
 pub fn load(path: &Path) -> Result<Agent<Train>, Error> {
-    let bytes = std::fs::read(path).map_err(|e| learner::Error::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::file(path, e))?;
     let agent = Agent::from_bytes(&bytes).map_err(|e| in_file(e, path))?;
     fits_the_cell(agent.dims(), path)?;
     Ok(agent)
@@ -31,14 +31,14 @@ pub fn load(path: &Path) -> Result<Agent<Train>, Error> {
 /// Writes the policy of the agent checkpoint `checkpoint` to `out` as a policy file.
 pub fn export_policy(checkpoint: &Path, out: &Path) -> Result<PolicySnapshot, Error> {
     let policy = load(checkpoint)?.snapshot()?;
-    write_atomic(out, &policy.to_bytes()?).map_err(|e| name_path(e, out))?;
+    write_atomic(out, &policy.to_bytes()?)?;
     Ok(policy)
 }
 
 /// The policy in `path`: a policy file from [`export_policy`], or an agent checkpoint's online
 /// policy. It must fit this cell, as in [`load`].
 pub fn load_policy(path: &Path) -> Result<PolicySnapshot, Error> {
-    let bytes = std::fs::read(path).map_err(|e| learner::Error::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::file(path, e))?;
     let policy = if learner::checkpoint::is_policy_file(&bytes) {
         PolicySnapshot::from_bytes(&bytes).map_err(|e| in_file(e, path))?
     } else {
@@ -69,12 +69,4 @@ fn fits_the_cell(dims: Dims, path: &Path) -> Result<(), Error> {
             dims.observation, dims.action, CELL_DIMS.observation, STACK, FEATURES, CELL_DIMS.action
         ),
     })
-}
-
-/// An I/O error with the path it happened on.
-fn name_path(e: Error, path: &Path) -> Error {
-    match e {
-        Error::Io(source) => learner::Error::io(path, source).into(),
-        other => other,
-    }
 }

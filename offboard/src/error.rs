@@ -17,9 +17,17 @@ pub enum Error {
     /// The controller refused a request.
     #[error("the controller refused: {0:?}")]
     Rejected(RejectReason),
-    /// A file or socket failed.
+    /// A socket or stream failed.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),
+    /// A file or directory could not be read or written.
+    #[error("{path}: {source}")]
+    File {
+        /// The file or directory.
+        path: String,
+        /// What the system said.
+        source: std::io::Error,
+    },
     /// A file's contents are not what they should be.
     #[error("{path}: {message}")]
     Format {
@@ -41,4 +49,11 @@ pub enum Error {
     /// A command-line argument or configuration value is unusable.
     #[error("{0}")]
     Usage(String),
+}
+
+impl Error {
+    /// An I/O error on `path`, naming it.
+    pub fn file(path: &std::path::Path, source: std::io::Error) -> Self {
+        Self::File { path: path.display().to_string(), source }
+    }
 }

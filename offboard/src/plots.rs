@@ -29,7 +29,7 @@ struct Row {
 }
 
 fn parse(path: &Path) -> Result<Vec<Row>, Error> {
-    let text = std::fs::read_to_string(path)?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::file(path, e))?;
     let bad = |line: usize, what: &str| Error::Format {
         path: path.display().to_string(),
         message: format!("line {line}: {what}"),

@@ -86,7 +86,8 @@ fn load(path: &Path) -> Result<Recorded, Error> {
     let bad = |message: String| Error::Format { path: path.display().to_string(), message };
     let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
     let mut lines = BufReader::new(file).lines();
-    let first = lines.next().ok_or_else(|| bad("empty file".into()))??;
+    let read = |line: Option<std::io::Result<String>>| line.transpose().map_err(|e| Error::file(path, e));
+    let first = read(lines.next())?.ok_or_else(|| bad("empty file".into()))?;
     let header: Header = serde_json::from_str(&first).map_err(|e| bad(format!("header: {e}")))?;
     if header.format != FORMAT || header.version != VERSION {
         return Err(bad(format!("not a {FORMAT} version {VERSION} file")));
@@ -94,7 +95,7 @@ fn load(path: &Path) -> Result<Recorded, Error> {
     let mut ticks = Vec::new();
     let mut end = None;
     for (n, line) in lines.enumerate() {
-        let line = line?;
+        let line = line.map_err(|e| Error::file(path, e))?;
         if let Ok(t) = serde_json::from_str::<TickLine>(&line) {
             ticks.push(t);
         } else {

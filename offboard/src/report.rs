@@ -170,7 +170,7 @@ impl Summary {
 
 /// Writes `episodes.jsonl` and `summary.json` into `dir`, atomically each.
 pub fn write(dir: &Path, records: &[EpisodeRecord], summary: &Summary) -> Result<(), Error> {
-    std::fs::create_dir_all(dir)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::file(dir, e))?;
     let mut lines = String::new();
     for r in records {
         lines.push_str(&serde_json::to_string(r)?);
@@ -187,16 +187,16 @@ pub fn write(dir: &Path, records: &[EpisodeRecord], summary: &Summary) -> Result
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     use std::io::Write;
     let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(bytes)?;
-    f.sync_all()?;
-    std::fs::rename(&tmp, path)?;
+    let on_tmp = |e| Error::file(&tmp, e);
+    let mut f = std::fs::File::create(&tmp).map_err(on_tmp)?;
+    f.write_all(bytes).map_err(on_tmp)?;
+    f.sync_all().map_err(on_tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::file(path, e))?;
     let dir = match path.parent() {
         Some(parent) if !parent.as_os_str().is_empty() => parent,
         _ => Path::new("."),
     };
-    std::fs::File::open(dir)?.sync_all()?;
-    Ok(())
+    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(|e| Error::file(dir, e))
 }
 
 #[cfg(test)]
@@ -217,8 +217,10 @@ mod tests {
     }
 
     #[test]
-    fn write_atomic_into_a_missing_directory_is_an_io_error() {
+    fn write_atomic_into_a_missing_directory_is_an_error_naming_the_file() {
         let path = std::env::temp_dir().join(format!("peg-no-such-dir-{}", std::process::id())).join("a.json");
-        assert!(matches!(write_atomic(&path, b"x"), Err(Error::Io(_))));
+        let error = write_atomic(&path, b"x").unwrap_err();
+        assert!(matches!(error, Error::File { .. }), "{error:?}");
+        assert!(error.to_string().contains(&path.with_extension("tmp").display().to_string()), "{error}");
     }
 }

@@ -290,8 +290,14 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
             config.learner.tasks
         )));
     }
-    std::fs::create_dir_all(&config.out)?;
     let (agent_path, state_path, log_path, metrics_path) = run_paths(&config.out);
+    if config.resume && !state_path.is_file() {
+        return Err(Error::Usage(format!(
+            "no run to resume: {} is not a file (start a run without --resume)",
+            state_path.display()
+        )));
+    }
+    std::fs::create_dir_all(&config.out).map_err(|e| Error::file(&config.out, e))?;
     let dims = checkpoint::CELL_DIMS;
     let ticks = config.rig.controller.episode_ticks;
     let shaped_only = config.algorithm == Algorithm::Mpo;
@@ -299,7 +305,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
 
     // The agent, its progress and its replay: fresh, or from the run's last checkpoint.
     let (mut agent, mut state) = if config.resume {
-        let text = std::fs::read_to_string(&state_path)?;
+        let text = std::fs::read_to_string(&state_path).map_err(|e| Error::file(&state_path, e))?;
         let state: RunState = serde_json::from_str(&text).map_err(|e| io_format(&state_path, e))?;
         if state.algorithm != config.algorithm {
             return Err(Error::Usage(format!("{} was trained with {:?}", config.out.display(), state.algorithm)));
@@ -322,7 +328,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     let learner = agent.config();
     let (mut replay, _) = LoggedReplay::open(&log_path, learner.replay_capacity, dims, learner.tasks)?;
     if let Some(dir) = config.reload_replay.as_ref().filter(|_| !config.resume) {
-        let (_, reloaded) = ReplayLog::open(&run_paths(dir).2)?;
+        let reloaded = ReplayLog::read(&run_paths(dir).2)?;
         for t in reloaded.transitions {
             replay.insert(t)?;
         }
@@ -334,7 +340,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
         &metrics_path,
         format!("{METRICS_HEADER}\n{}", kept.iter().map(|r| format!("{r}\n")).collect::<String>()).as_bytes(),
     )?;
-    let mut metrics = OpenOptions::new().append(true).open(&metrics_path)?;
+    let mut metrics = OpenOptions::new().append(true).open(&metrics_path).map_err(|e| Error::file(&metrics_path, e))?;
     let task_names: Vec<&str> = match config.algorithm {
         Algorithm::SacxRhpo => Task::ALL.iter().map(|t| t.name()).collect(),
         Algorithm::Mpo => vec!["shaped"],
@@ -550,7 +556,7 @@ fn learn(
             updates: agent.updates(),
             replay: files.replay.replay().len(),
         };
-        writeln!(files.metrics, "{}", row.csv())?;
+        writeln!(files.metrics, "{}", row.csv()).map_err(|e| Error::file(&config.out.join("metrics.csv"), e))?;
         progress(&row);
         if state.episodes_done.is_multiple_of(config.checkpoint_every) {
             save_run(agent, state, files.replay, &config.out)?;

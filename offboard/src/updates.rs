@@ -18,6 +18,8 @@ use crate::report::write_atomic;
 
 /// The file's name in a run directory.
 pub const FILE: &str = "updates.csv";
+/// Where a resumed run keeps the rows of an `updates.csv` whose columns are not this build's.
+pub const OLD_LAYOUT_FILE: &str = "updates-old-layout.csv";
 
 /// The header for `task_names` and `action_dims` action dimensions.
 pub fn header(task_names: &[&str], action_dims: usize) -> String {
@@ -67,21 +69,33 @@ impl UpdatesCsv {
             return Err(Error::Usage("--update-metrics-every must be at least 1".into()));
         }
         let path = dir.join(FILE);
-        let io = |e| Error::Format { path: path.display().to_string(), message: format!("{e}") };
+        let io = |e| Error::file(&path, e);
         let old = match std::fs::read_to_string(&path) {
             Ok(text) => text,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
             Err(e) => return Err(io(e)),
         };
         let mut lines = old.lines();
-        let kept: Vec<&str> = if lines.next() == Some(header) {
-            lines
+        let kept: Vec<&str> = match lines.next() {
+            Some(first) if first == header => lines
                 .take_while(|l| {
                     l.split(',').next().and_then(|u| u.parse::<u64>().ok()).is_some_and(|u| u <= updates_done)
                 })
-                .collect()
-        } else {
-            Vec::new()
+                .collect(),
+            // Rows of another layout (an earlier build's columns) are kept aside, not dropped.
+            Some(_) => {
+                let aside = dir.join(OLD_LAYOUT_FILE);
+                if aside.exists() {
+                    return Err(Error::Usage(format!(
+                        "{} has other columns than this build writes, and {} is taken: move one of them",
+                        path.display(),
+                        aside.display()
+                    )));
+                }
+                std::fs::rename(&path, &aside).map_err(io)?;
+                Vec::new()
+            }
+            None => Vec::new(),
         };
         let text: String = std::iter::once(header).chain(kept).map(|l| format!("{l}\n")).collect();
         write_atomic(&path, text.as_bytes())?;
@@ -94,8 +108,7 @@ impl UpdatesCsv {
         if !metrics.updates.is_multiple_of(self.every) {
             return Ok(());
         }
-        writeln!(self.file, "{}", row(metrics, config))
-            .map_err(|e| Error::Format { path: self.path.display().to_string(), message: format!("{e}") })
+        writeln!(self.file, "{}", row(metrics, config)).map_err(|e| Error::file(&self.path, e))
     }
 }
 
@@ -145,6 +158,13 @@ mod tests {
         let text = std::fs::read_to_string(dir.join(FILE)).unwrap();
         assert_eq!(text.lines().last().unwrap().split(',').next(), Some("4"));
         assert!(UpdatesCsv::open(&dir, &header, 0, 4).is_err());
+        // Another build's columns: its rows are kept aside, and a second time nothing is
+        // overwritten.
+        let other = header.replace("log_likelihood", "log_likelihood,step_fraction");
+        drop(UpdatesCsv::open(&dir, &other, 2, 4).unwrap());
+        assert_eq!(std::fs::read_to_string(dir.join(OLD_LAYOUT_FILE)).unwrap(), text);
+        assert!(UpdatesCsv::open(&dir, &header, 2, 4).is_err(), "the rows kept aside were overwritten");
+        assert_eq!(std::fs::read_to_string(dir.join(OLD_LAYOUT_FILE)).unwrap(), text);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -40,46 +40,62 @@ pub struct Recovered {
     pub discarded_bytes: u64,
 }
 
+/// Every whole record of a log's `bytes` (read from `path`), and how many bytes after them are
+/// torn or damaged.
+fn parse(bytes: &[u8], path: &Path) -> Result<Recovered, Error> {
+    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+        return Err(Error::format(path, "not a replay log"));
+    }
+    let mut transitions = Vec::new();
+    let mut at = MAGIC.len();
+    while let Some(header) = bytes.get(at..at + 8) {
+        let length = u32::from_le_bytes([header[0], header[1], header[2], header[3]]) as usize;
+        let crc = u32::from_le_bytes([header[4], header[5], header[6], header[7]]);
+        let Some(payload) = bytes.get(at + 8..at + 8 + length).filter(|_| length <= MAX_RECORD) else { break };
+        if crc32(payload) != crc {
+            break;
+        }
+        let Ok(transition) = postcard::from_bytes::<Transition>(payload) else { break };
+        transitions.push(transition);
+        at += 8 + length;
+    }
+    Ok(Recovered { transitions, discarded_bytes: (bytes.len() - at) as u64 })
+}
+
 /// CRC-32 (ISO-HDLC) of `bytes`: the checksum of the learner's files (this log, checkpoints).
 pub(crate) fn crc32(bytes: &[u8]) -> u32 {
     crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(bytes)
 }
 
 impl ReplayLog {
-    /// Opens the log at `path`, creating it if absent, and reads back what it holds.
+    /// Opens the log at `path`, creating it if absent, and reads back what it holds; a torn
+    /// tail is cut off so that appending continues cleanly.
     pub fn open(path: &Path) -> Result<(Self, Recovered), Error> {
         let io = |e| Error::io(path, e);
         let mut file = OpenOptions::new().read(true).append(true).create(true).open(path).map_err(io)?;
         let mut bytes = Vec::new();
         file.read_to_end(&mut bytes).map_err(io)?;
-        let bad = |message: &str| Error::format(path, message);
         if bytes.is_empty() {
             file.write_all(MAGIC).map_err(io)?;
             let log = Self { file, path: path.to_path_buf() };
             return Ok((log, Recovered { transitions: Vec::new(), discarded_bytes: 0 }));
         }
-        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-            return Err(bad("not a replay log"));
-        }
-        let mut transitions = Vec::new();
-        let mut at = MAGIC.len();
-        while let Some(header) = bytes.get(at..at + 8) {
-            let length = u32::from_le_bytes([header[0], header[1], header[2], header[3]]) as usize;
-            let crc = u32::from_le_bytes([header[4], header[5], header[6], header[7]]);
-            let Some(payload) = bytes.get(at + 8..at + 8 + length).filter(|_| length <= MAX_RECORD) else { break };
-            if crc32(payload) != crc {
-                break;
-            }
-            let Ok(transition) = postcard::from_bytes::<Transition>(payload) else { break };
-            transitions.push(transition);
-            at += 8 + length;
-        }
-        let discarded_bytes = (bytes.len() - at) as u64;
-        if discarded_bytes > 0 {
-            file.set_len(at as u64).map_err(io)?;
+        let recovered = parse(&bytes, path)?;
+        if recovered.discarded_bytes > 0 {
+            file.set_len(bytes.len() as u64 - recovered.discarded_bytes).map_err(io)?;
             file.seek(SeekFrom::End(0)).map_err(io)?;
         }
-        Ok((Self { file, path: path.to_path_buf() }, Recovered { transitions, discarded_bytes }))
+        Ok((Self { file, path: path.to_path_buf() }, recovered))
+    }
+
+    /// Reads what the log at `path` holds without changing the file (another run's log, say):
+    /// a torn tail is left where it is, and reported.
+    pub fn read(path: &Path) -> Result<Recovered, Error> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        if bytes.is_empty() {
+            return Err(Error::format(path, "empty: not a replay log"));
+        }
+        parse(&bytes, path)
     }
 
     /// Appends one transition as one record.
@@ -190,6 +206,9 @@ mod tests {
             let bytes = std::fs::read(&path).unwrap();
             let torn = scratch("torn-copy");
             std::fs::write(&torn, &bytes[..(whole - cut) as usize]).unwrap();
+            // Reading leaves the file as it is; opening to append cuts the torn tail.
+            assert_eq!(ReplayLog::read(&torn).unwrap().transitions, written[..24], "cut {cut}");
+            assert_eq!(std::fs::metadata(&torn).unwrap().len(), whole - cut, "read changed the file");
             let (mut log, recovered) = ReplayLog::open(&torn).unwrap();
             assert_eq!(recovered.transitions, written[..24], "cut {cut}");
             assert_eq!(recovered.discarded_bytes, last_record - cut);
@@ -220,5 +239,8 @@ mod tests {
         assert_eq!(recovered.transitions, (0..2).map(transition).collect::<Vec<_>>());
         std::fs::write(&path, b"something else entirely").unwrap();
         assert!(matches!(ReplayLog::open(&path), Err(Error::Format { .. })));
+        assert!(matches!(ReplayLog::read(&path), Err(Error::Format { .. })));
+        std::fs::write(&path, b"").unwrap();
+        assert!(matches!(ReplayLog::read(&path), Err(Error::Format { .. })));
     }
 }

@@ -187,10 +187,15 @@ pub fn write(dir: &Path, records: &[EpisodeRecord], summary: &Summary) -> Result
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     use std::io::Write;
     let tmp = path.with_extension("tmp");
-    let on_tmp = |e| Error::file(&tmp, e);
-    let mut f = std::fs::File::create(&tmp).map_err(on_tmp)?;
-    f.write_all(bytes).map_err(on_tmp)?;
-    f.sync_all().map_err(on_tmp)?;
+    let written = std::fs::File::create(&tmp).and_then(|mut f| {
+        f.write_all(bytes)?;
+        f.sync_all()
+    });
+    if let Err(e) = written {
+        // A full disk leaves part of the new contents: give the space back; the old file stays.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(Error::file(&tmp, e));
+    }
     std::fs::rename(&tmp, path).map_err(|e| Error::file(path, e))?;
     let dir = match path.parent() {
         Some(parent) if !parent.as_os_str().is_empty() => parent,

@@ -21,9 +21,8 @@ states), observation 168, action 5:
 4. Retrace targets per task over each segment, the critic's squared TD loss, its backward pass
    and an Adam step;
 5. the decoupled M-step (categorical, means and standard deviations each against the target's
-   other parts), its KLs and penalties, the backward pass and an Adam step, then the KLs of the
-   stepped policy measured once more (the Rust agent's line-search check, which keeps the full
-   step when the bounds hold).
+   other parts), its KLs and penalties (the Lagrangian), the backward pass and an Adam step, then
+   a step of each multiplier.
 
 Run: `python3 offboard/learner/benches/agent_update.py [--threads N] [--updates K]`; prints the
 median milliseconds per update of each agent. Runs when torch is installed and says so when not.
@@ -193,7 +192,7 @@ class Agent:
         self.critic_opt.zero_grad()
         critic_loss.backward()
         self.critic_opt.step()
-        # 5. M-step, its step, and the KLs of the stepped policy.
+        # 5. M-step, its step, and the multipliers' step.
         lo, mo, so = self.policy(step_states)
         lt_s, mt_s, st_s = lt[step_rows], mt[step_rows], st[step_rows]
         a = sampled[:, :, step_rows]                                               # [tasks, N, steps, A]
@@ -214,7 +213,6 @@ class Agent:
             for alpha, kl, bound in ((self.alpha_cat, kl_cat, EPS_CAT), (self.alpha_mean, kl_mean, EPS_MEAN),
                                      (self.alpha_std, kl_std, EPS_STD)):
                 alpha += 1e-2 * (kl.detach() - bound)
-            decoupled_kls(self.policy(step_states), (lt_s, mt_s, st_s))
 
 
 def _copy(module):

@@ -80,10 +80,7 @@ pub struct SuiteOptions {
 impl SuiteOptions {
     /// The configuration the suite's controllers run with.
     fn controller(&self) -> Result<ControllerConfig, Error> {
-        Ok(match &self.config {
-            Some(path) => ControllerConfig::from_file(path)?,
-            None => ControllerConfig::default(),
-        })
+        Ok(ControllerConfig::from_file_or_default(self.config.as_deref())?)
     }
 }
 

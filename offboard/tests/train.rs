@@ -20,6 +20,17 @@ fn peg(args: &[&str], out: &Path) -> Command {
     command
 }
 
+/// `peg eval` of one episode with the tip wrong, of `checkpoint` (or a policy file), into `out`.
+fn eval_one(checkpoint: &Path, out: &Path) -> std::process::ExitStatus {
+    Command::new(env!("CARGO_BIN_EXE_peg"))
+        .args(["eval", "--episodes", "1", "--orientation", "wrong", "--checkpoint"])
+        .arg(checkpoint)
+        .arg("--out")
+        .arg(out)
+        .status()
+        .unwrap()
+}
+
 fn metric_rows(out: &Path) -> Vec<String> {
     std::fs::read_to_string(out.join("metrics.csv")).unwrap().lines().skip(1).map(str::to_string).collect()
 }
@@ -78,13 +89,7 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
 
         // `peg eval` runs the trained policy's mean and reports as `peg run` does, with flips.
         let eval_out = out.join("eval");
-        let status = Command::new(env!("CARGO_BIN_EXE_peg"))
-            .args(["eval", "--episodes", "1", "--orientation", "wrong", "--checkpoint"])
-            .arg(out.join("agent.ckpt"))
-            .arg("--out")
-            .arg(&eval_out)
-            .status()
-            .unwrap();
+        let status = eval_one(&out.join("agent.ckpt"), &eval_out);
         assert!(status.success(), "{algo} eval: {status}");
         let summary: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(eval_out.join("summary.json")).unwrap()).unwrap();
@@ -107,13 +112,7 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
         let size = |p: &Path| std::fs::metadata(p).unwrap().len();
         assert!(size(&policy) * 4 < size(&out.join("agent.ckpt")), "{algo}: the policy file is not smaller");
         let from_policy = out.join("eval-policy");
-        let status = Command::new(env!("CARGO_BIN_EXE_peg"))
-            .args(["eval", "--episodes", "1", "--orientation", "wrong", "--checkpoint"])
-            .arg(&policy)
-            .arg("--out")
-            .arg(&from_policy)
-            .status()
-            .unwrap();
+        let status = eval_one(&policy, &from_policy);
         assert!(status.success(), "{algo} eval of the policy file: {status}");
         let episodes = |dir: &Path| std::fs::read_to_string(dir.join("episodes.jsonl")).unwrap();
         assert_eq!(episodes(&from_policy), episodes(&eval_out), "{algo}: the policy file acts differently");

@@ -192,6 +192,11 @@ impl ControllerConfig {
         })
     }
 
+    /// The file's configuration, or the defaults where there is no file.
+    pub fn from_file_or_default(path: Option<&Path>) -> Result<Self, Error> {
+        path.map_or_else(|| Ok(Self::default()), Self::from_file)
+    }
+
     /// The configuration as a TOML document that [`Self::from_toml`] reads back.
     pub fn to_toml(&self) -> String {
         // Plain numbers, strings and tables: serialising them cannot fail.

@@ -86,10 +86,7 @@ fn probability(name: &str, p: f64) -> Result<f64, hil::Error> {
 /// The controller's configuration: the file's (or the defaults), with the two windows given
 /// on the command line in its place; validated as a whole.
 fn controller_config(cli: &Cli) -> Result<ControllerConfig, hil::Error> {
-    let mut config = match &cli.config {
-        Some(path) => ControllerConfig::from_file(path)?,
-        None => ControllerConfig::default(),
-    };
+    let mut config = ControllerConfig::from_file_or_default(cli.config.as_deref())?;
     if let Some(ms) = cli.state_window_ms {
         config.deadlines.state_window = ms as f64 * 1e-3;
     }

@@ -117,10 +117,10 @@ impl EpisodeArgs {
     /// The cell, controller and link: the controller from `--config` (or the defaults), with
     /// `--episode-ticks` in place of its episode length.
     fn rig(&self) -> Result<RigConfig, Error> {
-        let mut rig = RigConfig::default();
-        if let Some(path) = &self.config {
-            rig.controller = ControllerConfig::from_file(path)?;
-        }
+        let mut rig = RigConfig {
+            controller: ControllerConfig::from_file_or_default(self.config.as_deref())?,
+            ..RigConfig::default()
+        };
         if let Some(ticks) = self.episode_ticks {
             if ticks == 0 {
                 return Err(Error::Usage("--episode-ticks must be at least 1".into()));
@@ -379,10 +379,7 @@ fn run(args: RunArgs) -> Result<(), Error> {
 
 /// Prints the defaults, or the configuration `check` gives once validated.
 fn config(check: Option<PathBuf>) -> Result<(), Error> {
-    let config = match check {
-        Some(path) => ControllerConfig::from_file(&path)?,
-        None => ControllerConfig::default(),
-    };
+    let config = ControllerConfig::from_file_or_default(check.as_deref())?;
     print!("{}", config.to_toml());
     Ok(())
 }

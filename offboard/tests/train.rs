@@ -1,5 +1,6 @@
 //! `peg train`, `peg eval` and `peg export` end to end on the real cell: both algorithms, and a run killed with
-//! SIGKILL that `--resume` continues from its last checkpoint with all of its replay.
+//! SIGKILL that `--resume` continues from its last checkpoint with all of its replay, and a replay
+//! log that stays within twice the replay capacity.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -192,6 +193,34 @@ fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_another_runs_replay()
     assert_eq!(reloaded.len(), seeded.len() + own);
     assert_eq!(reloaded[..seeded.len()], seeded[..], "the reloaded transitions are the first run's");
     for dir in [first, second] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
+
+#[test]
+fn the_replay_log_stays_within_twice_the_replay_capacity_and_holds_what_replay_held() {
+    // No updates, so the two runs act alike: the first with a replay of 100 transitions, the
+    // second with the default, the same episodes.
+    let short = ["--episodes", "10", "--episode-ticks", "50", "--min-replay", "100000"];
+    let (bounded, unbounded) = (scratch("bounded"), scratch("unbounded"));
+    let status = peg(&[&short[..], &["--replay-capacity", "100"]].concat(), &bounded).status().unwrap();
+    assert!(status.success(), "{status}");
+    let status = peg(&short, &unbounded).status().unwrap();
+    assert!(status.success(), "{status}");
+    let everything = ReplayLog::read(&unbounded.join("replay.log")).unwrap().transitions;
+    assert!(everything.len() > 200, "only {} transitions: nothing to compact", everything.len());
+    let kept = ReplayLog::read(&bounded.join("replay.log")).unwrap().transitions;
+    assert!(kept.len() <= 200, "the log holds {} transitions for a replay of 100", kept.len());
+    // What the bounded run's replay held is the newest 100, and its log gives them back.
+    let (replay, _) =
+        learner::replay_log::LoggedReplay::open(&bounded.join("replay.log"), 100, checkpoint::CELL_DIMS, 7).unwrap();
+    let held: Vec<_> = replay.replay().held().collect();
+    assert_eq!(held[..], everything[everything.len() - 100..]);
+    let last_row = metric_rows(&bounded).pop().unwrap();
+    assert_eq!(last_row.rsplit(',').next(), Some("100"), "replay's size in metrics.csv: {last_row}");
+    let status = peg(&["--replay-capacity", "0"], &scratch("zero")).status().unwrap();
+    assert!(!status.success(), "a replay of 0 transitions was accepted");
+    for dir in [bounded, unbounded] {
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

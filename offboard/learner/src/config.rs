@@ -104,6 +104,7 @@ impl LearnerConfig {
             ("action_samples", self.action_samples),
             ("batch_segments", self.batch_segments),
             ("segment_length", self.segment_length),
+            ("replay_capacity", self.replay_capacity),
             ("policy.components", self.policy.components),
             ("observation width", dims.observation),
             ("action width", dims.action),

@@ -117,6 +117,11 @@ impl Replay {
         Self { capacity: capacity.max(1), steps: VecDeque::new(), open: HashMap::new(), accepted: 0 }
     }
 
+    /// The most transitions it stores.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
     /// Transitions stored and available for sampling.
     pub fn len(&self) -> usize {
         self.steps.len()
@@ -181,6 +186,14 @@ impl Replay {
             }
             t
         })
+    }
+
+    /// Everything replay holds, each transition with its next observation: the stored ones in
+    /// order, then the episodes still open, oldest id first (what a compacted log keeps).
+    pub fn held(&self) -> impl Iterator<Item = Transition> + '_ {
+        let mut open: Vec<(&u64, &Vec<Transition>)> = self.open.iter().collect();
+        open.sort_unstable_by_key(|(episode, _)| **episode);
+        self.transitions().chain(open.into_iter().flat_map(|(_, steps)| steps.iter().cloned()))
     }
 
     /// Whether a segment of `length` steps can start at `start`: all in one episode.

@@ -212,6 +212,11 @@ struct TrainArgs {
     /// Transitions in replay before updates start (default: the learner's, 2000).
     #[arg(long)]
     min_replay: Option<usize>,
+    /// Transitions replay holds, the oldest dropped first (default: the learner's, 1,000,000
+    /// per task). `OUT/replay.log` stays within twice this many (about 750 bytes each here).
+    /// A resumed run keeps the capacity it was started with.
+    #[arg(long)]
+    replay_capacity: Option<usize>,
     /// Replay segments per batch (default: the learner's, 128 of 4 steps).
     #[arg(long)]
     batch_segments: Option<usize>,
@@ -407,6 +412,9 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     }
     if let Some(n) = args.batch_segments {
         config.learner.batch_segments = n;
+    }
+    if let Some(n) = args.replay_capacity {
+        config.learner.replay_capacity = n;
     }
     if let Some(n) = args.target_period {
         if n == 0 {

@@ -192,3 +192,75 @@ fn every_file_peg_reads_is_refused_when_damaged_naming_it_and_left_as_it_was() {
         );
     }
 }
+
+/// Whether the tests run as root, who may read and write anything.
+fn running_as_root() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .unwrap()
+        .lines()
+        .any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(1) == Some("0"))
+}
+
+/// `peg` at `binary` (a copy the other user may run), run as a user without rights to other
+/// users' files: as `nobody` (through `setpriv`) when the tests run as root, and as the user
+/// itself otherwise.
+fn peg_without_rights(binary: &Path, args: &[&str]) -> std::process::Output {
+    if !running_as_root() {
+        return peg(args);
+    }
+    Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", "--"])
+        .arg(binary)
+        .args(args)
+        .output()
+        .expect("setpriv (util-linux) runs commands as another user")
+}
+
+#[test]
+fn a_file_or_directory_without_permission_is_refused_naming_it() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = scratch("permissions");
+    let mode = |p: &Path, m: u32| std::fs::set_permissions(p, std::fs::Permissions::from_mode(m)).unwrap();
+    mode(&dir, 0o755);
+    let run = dir.join("run");
+    succeed(&["train", "--episodes", "1", "--episode-ticks", "20", "--min-replay", "100000", "--out", s(&run)]);
+    mode(&run, 0o755);
+    let checkpoint = run.join("agent.ckpt");
+    mode(&checkpoint, 0o000);
+    let locked = dir.join("locked");
+    std::fs::create_dir_all(&locked).unwrap();
+    mode(&locked, 0o555);
+    let config = dir.join("controller.toml");
+    std::fs::write(&config, "").unwrap();
+    mode(&config, 0o000);
+    let (eval_out, inside_locked) = (dir.join("eval-out"), locked.join("c"));
+    let binary = dir.join("peg");
+    std::fs::copy(env!("CARGO_BIN_EXE_peg"), &binary).unwrap();
+    let rows: [(&str, Vec<&str>, &Path); 4] = [
+        (
+            "eval --checkpoint, unreadable",
+            vec!["eval", "--checkpoint", s(&checkpoint), "--out", s(&eval_out)],
+            &checkpoint,
+        ),
+        (
+            "train --out, a directory without write permission",
+            vec!["train", "--episodes", "1", "--out", s(&locked)],
+            &locked,
+        ),
+        ("collect --out, inside it", vec!["collect", "--episodes", "1", "--out", s(&inside_locked)], &locked),
+        ("--config, unreadable", vec!["run", "--episodes", "1", "--config", s(&config)], &config),
+    ];
+    for (what, args, named) in rows {
+        let before = snapshot(&dir);
+        let out = peg_without_rights(&binary, &args);
+        let stderr = String::from_utf8_lossy(&out.stderr).trim().to_string();
+        eprintln!("{what} | {stderr}");
+        assert!(!out.status.success(), "{what}: accepted");
+        assert!(stderr.contains(s(named)) && stderr.contains("Permission denied"), "{what}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{what}: {stderr}");
+        assert_eq!(snapshot(&dir).len(), before.len(), "{what}: files appeared or went");
+    }
+    mode(&checkpoint, 0o644);
+    mode(&locked, 0o755);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -24,7 +24,7 @@ use crate::agent::{Agent, Duals};
 use crate::backend::TrainBackend;
 use crate::config::{Dims, LearnerConfig};
 use crate::nets::PolicyNetConfig;
-use crate::policy::{Bytes, PolicySnapshot, load_bytes, record_bytes};
+use crate::policy::{Bytes, PolicySnapshot, check_fits, load_bytes, record_bytes};
 use crate::replay_log::crc32;
 
 /// What every checkpoint starts with, before its version digit.
@@ -99,6 +99,7 @@ impl PolicySnapshot {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Error> {
         let body = unframe(bytes, POLICY_STEM, POLICY_VERSION, "policy file")?;
         let file: PolicyFile = postcard::from_bytes(body).map_err(|e| Error::Checkpoint(format!("unreadable: {e}")))?;
+        check_fits(file.config.weights(file.dims.observation, file.dims.action, file.tasks), &file.policy, "policy")?;
         Self::from_record(&file.config, file.tasks, file.dims, file.updates, file.policy)
     }
 }
@@ -152,6 +153,9 @@ impl<B: TrainBackend> Agent<B> {
         let bad = |message: String| Error::Checkpoint(message);
         let body = unframe(bytes, MAGIC_STEM, VERSION, "checkpoint")?;
         let c: Checkpoint = postcard::from_bytes(body).map_err(|e| bad(format!("unreadable: {e}")))?;
+        let (dims, tasks) = (c.dims, c.config.tasks);
+        check_fits(c.config.policy.weights(dims.observation, dims.action, tasks), &c.policy, "policy")?;
+        check_fits(c.config.critic.weights(dims.observation, dims.action, tasks), &c.critic, "critic")?;
         let mut agent = Self::new(c.config, c.dims, c.seed)?;
         let device = agent.device.clone();
         agent.policy = load_bytes(agent.policy, c.policy, &device)?;
@@ -171,5 +175,95 @@ impl<B: TrainBackend> Agent<B> {
         agent.updates = c.updates;
         agent.rng = SmallRng::seed_from_u64(c.seed ^ c.updates);
         Ok(agent)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::{Module, ModuleMapper, Param};
+    use burn::tensor::Tensor;
+    use burn::tensor::backend::Backend;
+
+    use super::*;
+    use crate::backend::{Cpu, CpuTrain};
+    use crate::nets::MixturePolicy;
+
+    const DIMS: Dims = Dims { observation: 3, action: 2 };
+
+    fn small_config() -> LearnerConfig {
+        let mut config = LearnerConfig::sacx(2);
+        config.policy.torso = vec![8];
+        config.policy.component_hidden = vec![4];
+        config.policy.categorical_hidden = vec![4];
+        config.critic.torso = vec![8];
+        config.critic.head_hidden = vec![4];
+        config
+    }
+
+    /// Makes the first float parameter it meets NaN.
+    struct FirstNan(bool);
+
+    impl<B: Backend> ModuleMapper<B> for FirstNan {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<B, D>>) -> Param<Tensor<B, D>> {
+            if std::mem::replace(&mut self.0, true) {
+                return param;
+            }
+            param.map(|t| t.clone() + f32::NAN)
+        }
+    }
+
+    fn error(result: Result<impl Sized, Error>) -> String {
+        result.err().expect("a bad file loaded").to_string()
+    }
+
+    #[test]
+    fn a_nan_parameter_under_a_valid_checksum_is_refused() {
+        let mut agent = Agent::<CpuTrain>::new(small_config(), DIMS, 3).unwrap();
+        agent.critic = agent.critic.clone().map(&mut FirstNan(false));
+        let refused = error(Agent::<CpuTrain>::from_bytes(&agent.to_bytes().unwrap()));
+        assert!(refused.contains("not a finite number"), "{refused}");
+        // A policy file of a policy with a NaN, framed and checksummed as a sound one is.
+        let config = small_config().policy;
+        let policy = MixturePolicy::<Cpu>::new(&config, DIMS.observation, DIMS.action, 2, &Default::default());
+        let file = PolicyFile {
+            config,
+            tasks: 2,
+            dims: DIMS,
+            updates: 0,
+            policy: record_bytes(policy.map(&mut FirstNan(false))).unwrap(),
+        };
+        let bytes = frame(POLICY_STEM, POLICY_VERSION, &postcard::to_stdvec(&file).unwrap());
+        let refused = error(PolicySnapshot::from_bytes(&bytes));
+        assert!(refused.contains("not a finite number"), "{refused}");
+    }
+
+    #[test]
+    fn stored_widths_larger_than_the_stored_parameters_are_refused_before_allocating() {
+        let agent = Agent::<CpuTrain>::new(small_config(), DIMS, 4).unwrap();
+        let bytes = agent.to_bytes().unwrap();
+        let body = unframe(&bytes, MAGIC_STEM, VERSION, "checkpoint").unwrap();
+        let checkpoint: Checkpoint = postcard::from_bytes(body).unwrap();
+        // Widths that would ask for terabytes, and widths whose count overflows.
+        for torso in [vec![1 << 20, 1 << 20], vec![usize::MAX, 2]] {
+            let mut config = checkpoint.config.clone();
+            config.critic.torso = torso.clone();
+            let damaged = Checkpoint { config, ..postcard::from_bytes(body).unwrap() };
+            let bytes = frame(MAGIC_STEM, VERSION, &postcard::to_stdvec(&damaged).unwrap());
+            let refused = error(Agent::<CpuTrain>::from_bytes(&bytes));
+            assert!(refused.contains("critic configuration needs more parameters"), "{torso:?}: {refused}");
+
+            let file = PolicyFile {
+                config: PolicyNetConfig { torso, ..small_config().policy },
+                tasks: 2,
+                dims: DIMS,
+                updates: 0,
+                policy: checkpoint.policy.clone(),
+            };
+            let bytes = frame(POLICY_STEM, POLICY_VERSION, &postcard::to_stdvec(&file).unwrap());
+            let refused = error(PolicySnapshot::from_bytes(&bytes));
+            assert!(refused.contains("policy configuration needs more parameters"), "{refused}");
+        }
+        // The checkpoint as written still loads.
+        assert!(Agent::<CpuTrain>::from_bytes(&bytes).is_ok());
     }
 }

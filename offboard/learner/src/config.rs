@@ -55,6 +55,9 @@ pub struct LearnerConfig {
     pub min_replay: usize,
 }
 
+/// The most tasks, action samples, segments per batch, steps per segment or components.
+pub const MAX_COUNT: usize = 1 << 16;
+
 impl LearnerConfig {
     /// The paper's SAC-X + RHPO for `tasks` tasks (the intentions and the main task): 400-200
     /// policy with 3 components, 400-400 critic with a head of 300 per task, target period 500.
@@ -111,6 +114,17 @@ impl LearnerConfig {
         ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(Error::Config(format!("{name} must be at least 1")));
+        }
+        // Far beyond any use, and below what would exhaust memory before the first update.
+        let counts = [
+            ("tasks", self.tasks),
+            ("action_samples", self.action_samples),
+            ("batch_segments", self.batch_segments),
+            ("segment_length", self.segment_length),
+            ("policy.components", self.policy.components),
+        ];
+        if let Some((name, _)) = counts.iter().find(|(_, v)| *v > MAX_COUNT) {
+            return Err(Error::Config(format!("{name} must be at most {MAX_COUNT}")));
         }
         let bounds = [self.epsilon, self.epsilon_mean, self.epsilon_std, self.epsilon_categorical, self.learning_rate];
         if !bounds.iter().all(|b| b.is_finite() && *b > 0.0) || !(0.0..=1.0).contains(&self.discount) {

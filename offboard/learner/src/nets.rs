@@ -119,7 +119,30 @@ impl Default for PolicyNetConfig {
     }
 }
 
+/// Weights of fully connected layers of `widths` on `inputs` features, and their output width;
+/// `None` if the count overflows. Biases and norms are left out: a lower bound of the
+/// parameters, for checking a stored configuration against the parameters stored with it.
+fn mlp_weights(inputs: usize, widths: &[usize]) -> Option<(usize, usize)> {
+    widths
+        .iter()
+        .try_fold((0usize, inputs), |(sum, fan_in), &width| Some((sum.checked_add(fan_in.checked_mul(width)?)?, width)))
+}
+
 impl PolicyNetConfig {
+    /// The weights of this policy's layers for `observation`-wide inputs, `action` dimensions
+    /// and `tasks` tasks (a lower bound of its parameters); `None` if the count overflows.
+    pub fn weights(&self, observation: usize, action: usize, tasks: usize) -> Option<usize> {
+        let (torso, features) = mlp_weights(observation, &self.torso)?;
+        let (hidden, width) = mlp_weights(features, &self.component_hidden)?;
+        let component = hidden.checked_add(width.checked_mul(action)?.checked_mul(2)?)?;
+        let mut total = torso.checked_add(component.checked_mul(self.components.max(1))?)?;
+        if self.components > 1 {
+            let (hidden, width) = mlp_weights(features, &self.categorical_hidden)?;
+            total = total.checked_add(hidden.checked_add(width.checked_mul(self.components)?)?.checked_mul(tasks)?)?;
+        }
+        Some(total)
+    }
+
     /// The paper's MPO policy: 256-256, one Gaussian.
     pub fn mpo() -> Self {
         Self {
@@ -276,6 +299,14 @@ impl Default for CriticNetConfig {
 }
 
 impl CriticNetConfig {
+    /// The weights of this critic's layers (a lower bound of its parameters, as for
+    /// [`PolicyNetConfig::weights`]).
+    pub fn weights(&self, observation: usize, action: usize, tasks: usize) -> Option<usize> {
+        let (torso, features) = mlp_weights(observation.checked_add(action)?, &self.torso)?;
+        let (hidden, width) = mlp_weights(features, &self.head_hidden)?;
+        torso.checked_add(hidden.checked_add(width)?.checked_mul(tasks)?)
+    }
+
     /// The paper's MPO critic: 256-256 and one output.
     pub fn mpo() -> Self {
         Self { torso: vec![256, 256], head_hidden: vec![] }

@@ -4,7 +4,7 @@
 //! Actors act on the CPU ([`Cpu`]) whatever backend trains: [`PolicySnapshot`] carries the
 //! online policy's parameters over as a record.
 
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::record::{BinBytesRecorder, FullPrecisionSettings, Recorder};
 use burn::tensor::backend::Backend;
 use burn::tensor::{Tensor, TensorData};
@@ -62,11 +62,40 @@ pub(crate) fn record_bytes<B: Backend, M: Module<B>>(module: M) -> Result<Vec<u8
         .map_err(|e| Error::Checkpoint(format!("recording parameters: {e}")))
 }
 
-/// `fresh` with the parameters of `bytes` (from [`record_bytes`] on any backend) loaded.
+/// `fresh` with the parameters of `bytes` (from [`record_bytes`] on any backend) loaded;
+/// refused if any of them is not finite (a checksum holds a NaN as well as any number).
 pub(crate) fn load_bytes<B: Backend, M: Module<B>>(fresh: M, bytes: Vec<u8>, device: &B::Device) -> Result<M, Error> {
     let record = Recorder::<B>::load(&Bytes::default(), bytes, device)
         .map_err(|e| Error::Checkpoint(format!("parameters do not fit the configuration: {e}")))?;
-    Ok(fresh.load_record(record))
+    let module = fresh.load_record(record);
+    let mut finite = AllFinite(true);
+    module.visit(&mut finite);
+    if !finite.0 {
+        return Err(Error::Checkpoint("a parameter is not a finite number (NaN or infinite)".into()));
+    }
+    Ok(module)
+}
+
+/// Whether every float parameter a module holds is finite.
+struct AllFinite(bool);
+
+impl<B: Backend> ModuleVisitor<B> for AllFinite {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<B, D>>) {
+        self.0 &= param.val().into_data().iter::<f32>().all(f32::is_finite);
+    }
+}
+
+/// Refuses a stored configuration whose networks need more than `record` bytes hold (`weights`
+/// is a lower bound of their parameters, 4 bytes each), before anything is allocated for them:
+/// damaged or hostile widths cannot make the program ask for more memory than the file's size.
+pub(crate) fn check_fits(weights: Option<usize>, record: &[u8], what: &str) -> Result<(), Error> {
+    match weights.and_then(|w| w.checked_mul(4)) {
+        Some(bytes) if bytes <= record.len() => Ok(()),
+        _ => Err(Error::Checkpoint(format!(
+            "the stored {what} configuration needs more parameters than the file holds ({} bytes)",
+            record.len()
+        ))),
+    }
 }
 
 impl PolicySnapshot {

@@ -265,7 +265,7 @@ fn a_saved_and_loaded_checkpoint_acts_identically() {
         }
     }
     // A damaged or foreign policy file is refused, and neither kind of file passes for the other.
-    let refused = |b: &[u8]| PolicySnapshot::from_bytes(b).err().expect("a bad policy file loaded").to_string();
+    let refused = |b: &[u8]| PolicySnapshot::from_bytes(b).expect_err("a bad policy file loaded").to_string();
     let mut damaged_policy = policy_bytes.clone();
     damaged_policy[policy_bytes.len() / 2] ^= 0x10;
     assert!(refused(&damaged_policy).contains("checksum"), "{}", refused(&damaged_policy));

@@ -40,6 +40,8 @@ const MAGIC: &[u8; 8] = b"PEGRPLY2";
 /// Version 1: one record per transition with both of its observations; read, and rewritten
 /// as version 2 when opened for appending.
 const MAGIC_V1: &[u8; 8] = b"PEGRPLY1";
+/// The extension of the temporary file a rewrite writes beside the log.
+const REWRITE_EXTENSION: &str = "rewrite";
 /// Largest record accepted when reading: far above any transition, far below a damaged length.
 const MAX_RECORD: usize = 1 << 20;
 
@@ -185,7 +187,7 @@ pub struct ReplayLog {
 /// What opening a log found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Recovered {
-    /// Every whole record, in order.
+    /// Every transition the whole records hold, in order.
     pub transitions: Vec<Transition>,
     /// Bytes of a torn or damaged tail that were cut off (0 after a clean shutdown).
     pub discarded_bytes: u64,
@@ -197,6 +199,8 @@ impl ReplayLog {
     /// in this version.
     pub fn open(path: &Path) -> Result<(Self, Recovered), Error> {
         let io = |e| Error::io(path, e);
+        // What a rewrite killed before its rename left: the log itself is whole.
+        let _ = std::fs::remove_file(path.with_extension(REWRITE_EXTENSION));
         let mut file = OpenOptions::new().read(true).append(true).create(true).open(path).map_err(io)?;
         let mut bytes = Vec::new();
         file.read_to_end(&mut bytes).map_err(io)?;
@@ -235,7 +239,7 @@ impl ReplayLog {
     /// appending, and how many transitions it holds. On an error the old log is left whole
     /// and the temporary file removed.
     pub fn rewrite(path: &Path, transitions: impl Iterator<Item = Transition>) -> Result<(Self, usize), Error> {
-        let tmp = path.with_extension("rewrite");
+        let tmp = path.with_extension(REWRITE_EXTENSION);
         let mut chains = Chains::new();
         let mut count = 0;
         let written = File::create(&tmp).map_err(|e| Error::io(&tmp, e)).and_then(|file| {
@@ -508,11 +512,14 @@ mod tests {
         assert_eq!(held.len(), 50);
         assert_eq!(held[0], transition(350), "replay kept other than the newest 50");
         drop(replay);
+        assert!(!path.with_extension(REWRITE_EXTENSION).exists(), "a temporary file was left");
+        // A rewrite killed before its rename leaves its temporary file; opening removes it.
+        std::fs::write(path.with_extension(REWRITE_EXTENSION), b"half a rewrite").unwrap();
         let (reopened, _) = LoggedReplay::open(&path, 50, dims, 3).unwrap();
         assert_eq!(reopened.replay().held().collect::<Vec<_>>(), held);
+        assert!(!path.with_extension(REWRITE_EXTENSION).exists(), "a stale temporary file was kept");
         let one_record = std::fs::metadata(&path).unwrap().len() / 50;
         assert!(largest < 110 * one_record, "the log reached {largest} bytes");
-        assert!(!path.with_extension("rewrite").exists(), "a temporary file was left");
     }
 
     /// Transitions of up to three episodes, interleaved, where a step sometimes does not

@@ -68,7 +68,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--every", type=float, default=60.0, help="seconds between samples")
     parser.add_argument("--for", dest="duration", type=float, default=None,
-                        help="stop the command (SIGINT, then SIGKILL after 60 s) after this many seconds")
+                        help="stop the command (SIGTERM, then SIGKILL after 60 s) after this many seconds")
     parser.add_argument("--warmup", type=float, default=600.0,
                         help="seconds before the samples that are compared (replay and buffers fill)")
     parser.add_argument("--tolerance", type=float, default=0.05, help="allowed relative change")
@@ -100,7 +100,7 @@ def main():
             if args.duration is not None and now >= args.duration:
                 if stopping_since is None:
                     stopping_since = now
-                    child.send_signal(signal.SIGINT)
+                    child.send_signal(signal.SIGTERM)
                 elif now - stopping_since > 60:
                     child.kill()
             try:

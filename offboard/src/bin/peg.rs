@@ -213,7 +213,7 @@ struct TrainArgs {
     #[arg(long)]
     min_replay: Option<usize>,
     /// Transitions replay holds, the oldest dropped first (default: the learner's, 1,000,000
-    /// per task). `OUT/replay.log` stays within twice this many (about 750 bytes each here).
+    /// per task). `OUT/replay.log` stays within twice this many (about 815 bytes each here).
     /// A resumed run keeps the capacity it was started with.
     #[arg(long)]
     replay_capacity: Option<usize>,

@@ -17,7 +17,7 @@ use rand::SeedableRng;
 use rand::rngs::SmallRng;
 
 use crate::features::{FeatureFrame, ObservationStack, from_box};
-use crate::policy::{EpisodeOutcome, Policy};
+use crate::policy::{Policy, Step};
 use crate::rewards::shaped;
 
 /// One step as the actor chose it.
@@ -130,13 +130,20 @@ pub fn is_terminal(reason: EndReason) -> bool {
     matches!(reason, EndReason::WrenchLimit)
 }
 
-/// The transitions of a recorded episode: each acted step with the rewards of the observation
-/// after it (all seven, or the shaped reward alone when `shaped_only`) and that observation's
-/// stack. `episode` numbers them for replay. They stop at the first tick the policy stayed
-/// silent, so that they chain: each one's next observation is the following one's observation.
-pub fn transitions(outcome: &EpisodeOutcome, acted: &[ActedStep], episode: u64, shaped_only: bool) -> Vec<Transition> {
+/// The transitions of a recorded episode (its `steps`, and how it `end`ed: `None` for one whose
+/// link was lost part way): each acted step with the rewards of the observation after it (all
+/// seven, or the shaped reward alone when `shaped_only`) and that observation's stack.
+/// `episode` numbers them for replay. They stop at the first tick the policy stayed silent, so
+/// that they chain: each one's next observation is the following one's observation.
+pub fn transitions(
+    steps: &[Step],
+    end: Option<EndReason>,
+    acted: &[ActedStep],
+    episode: u64,
+    shaped_only: bool,
+) -> Vec<Transition> {
     let rewards_at = |tick: u32| {
-        outcome.steps.iter().find(|s| s.observation.tag.tick == tick).map(|s| {
+        steps.iter().find(|s| s.observation.tag.tick == tick).map(|s| {
             if shaped_only { vec![shaped(&s.rewards) as f32] } else { s.rewards.iter().map(|&r| r as f32).collect() }
         })
     };
@@ -158,7 +165,7 @@ pub fn transitions(outcome: &EpisodeOutcome, acted: &[ActedStep], episode: u64, 
     let complete = out.len() + 1 == acted.len();
     if let Some(last) = out.last_mut() {
         last.last = true;
-        last.terminal = complete && is_terminal(outcome.end.reason);
+        last.terminal = complete && end.is_some_and(is_terminal);
     }
     out
 }

@@ -130,7 +130,9 @@ pub fn noisy_expert_episodes(
         |outcome| {
             let episode = outcome.request.episode;
             let acted = steps.lock().ok().and_then(|mut s| s.remove(&episode)).unwrap_or_default();
-            on_episode(&EpisodeRecord::of(outcome), transitions(outcome, &acted, u64::from(episode), shaped_only));
+            let episode_transitions =
+                transitions(&outcome.steps, Some(outcome.end.reason), &acted, u64::from(episode), shaped_only);
+            on_episode(&EpisodeRecord::of(outcome), episode_transitions);
         },
         |_, _| {},
     )?;

@@ -46,12 +46,31 @@ pub enum Error {
     #[cfg(feature = "learning")]
     #[error("learner: {0}")]
     Learner(#[from] learner::Error),
+    /// The link was lost part way through an episode; what was seen of it is kept.
+    #[error(
+        "episode {} cut short after {} observations: {}",
+        .0.request.episode,
+        .0.steps.len(),
+        .0.cause
+    )]
+    Interrupted(Box<crate::policy::Interrupted>),
     /// A command-line argument or configuration value is unusable.
     #[error("{0}")]
     Usage(String),
 }
 
 impl Error {
+    /// Whether this says the learner link is gone (closed, reset, silent past its timeout), so
+    /// that reconnecting may help.
+    pub fn is_link_lost(&self) -> bool {
+        match self {
+            Self::Controller(rt_controller::Error::LinkClosed | rt_controller::Error::Io(_)) => true,
+            Self::Io(_) | Self::Link(_) => true,
+            Self::Interrupted(cut) => cut.cause.is_link_lost(),
+            _ => false,
+        }
+    }
+
     /// An I/O error on `path`, naming it.
     pub fn file(path: &std::path::Path, source: std::io::Error) -> Self {
         Self::File { path: path.display().to_string(), source }

@@ -1,7 +1,8 @@
 //! Everything above the controller.
 //!
 //! The cell side: rewards, observation features, the policy interface and the scripted expert,
-//! the wiring of cell, controller and policy (the rig), recordings and flips.
+//! the wiring of cell, controller and policy (the rig), cells served over TCP (remote),
+//! recordings and flips.
 //!
 //! The training app, with the `learning` feature (on by default): actors driving the cell with
 //! the learned policy, training and evaluation on the [`learner`] crate, plots, and (in
@@ -25,6 +26,7 @@ pub mod plots;
 pub mod policy;
 pub mod pose;
 pub mod recording;
+pub mod remote;
 pub mod report;
 pub mod rewards;
 pub mod rig;

@@ -53,6 +53,20 @@ pub struct EpisodeOutcome {
     pub steps: Vec<Step>,
 }
 
+/// An episode whose link was lost after it had started: what the learner saw of it, and why it
+/// stopped. (Carried by [`Error::Interrupted`].)
+#[derive(Debug)]
+pub struct Interrupted {
+    /// What was asked for.
+    pub request: EpisodeRequest,
+    /// Every step seen, when recording.
+    pub steps: Vec<Step>,
+    /// Success so far.
+    pub success: SuccessTracker,
+    /// What ended it.
+    pub cause: Error,
+}
+
 /// Options of one episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeRequest {
@@ -116,22 +130,33 @@ impl<L: LearnerEnd> LearnerSession<L> {
         let mut steps = Vec::new();
         let mut stopping = false;
         let mut first = None;
+        // Once the episode has started, a lost link ends it where it stopped, with what was seen.
+        let cut = |cause: Error, steps: Vec<Step>, success: SuccessTracker| {
+            Error::Interrupted(Box::new(Interrupted { request: *request, steps, success, cause }))
+        };
         loop {
-            match self.recv()? {
+            let message = match self.recv() {
+                Ok(m) => m,
+                Err(e) => return Err(cut(e, steps, success)),
+            };
+            match message {
                 ControllerMsg::Observation(obs) if obs.tag.episode == request.episode => {
                     first.get_or_insert(obs);
                     let r = rewards(&obs.observation, &self.geometry);
                     success.record(obs.tag.tick, r[crate::rewards::Task::Insert.index()]);
                     let action = policy.act(&obs);
-                    if let Some(action) = action {
-                        self.link.send(&LearnerMsg::Action(ActionMsg { tag: obs.tag, action }))?;
-                    }
                     if request.record {
                         steps.push(Step { observation: obs, action, rewards: r });
                     }
-                    if request.stop_on_success && success.succeeded() && !stopping {
-                        self.link.send(&LearnerMsg::Stop(obs.tag))?;
+                    let mut sent = action.map_or(Ok(()), |action| {
+                        self.link.send(&LearnerMsg::Action(ActionMsg { tag: obs.tag, action }))
+                    });
+                    if sent.is_ok() && request.stop_on_success && success.succeeded() && !stopping {
+                        sent = self.link.send(&LearnerMsg::Stop(obs.tag));
                         stopping = true;
+                    }
+                    if let Err(e) = sent {
+                        return Err(cut(e.into(), steps, success));
                     }
                 }
                 ControllerMsg::EpisodeEnd(end) if end.tag.episode == request.episode => {

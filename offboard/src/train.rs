@@ -1,6 +1,7 @@
-//! Training on the cell: actor threads, each with its own cell and controller in lockstep and the
-//! learned policy streaming actions through the learner link, and the learner on the calling
-//! thread, joined by crossbeam channels.
+//! Training on the cell: actor threads, each with its own cell and controller in lockstep (or a
+//! remote cell served by `peg cell`, [`crate::remote`]) and the learned policy streaming actions
+//! through the learner link, and the learner on the calling thread, joined by crossbeam
+//! channels.
 //!
 //! The learner stores every transition in replay and in the crash-safe replay log, updates the
 //! agent `updates_per_step` times per environment step (an actor waits before its next episode
@@ -20,9 +21,10 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::thread;
+use std::time::Duration;
 
 use crossbeam_channel::{Receiver, Sender, TryRecvError, bounded, unbounded};
-use protocol::link::OrientationRequest;
+use protocol::link::{EndReason, OrientationRequest};
 use rand::SeedableRng;
 use rand::rngs::SmallRng;
 use serde::{Deserialize, Serialize};
@@ -40,9 +42,10 @@ use crate::checkpoint;
 use crate::collect::noisy_expert_episodes;
 use crate::features::FeatureFrame;
 use crate::flips::{FlipKind, flips};
-use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy};
+use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy, Step};
+use crate::remote::{CellAddress, RemoteCell};
 use crate::report::write_atomic;
-use crate::rewards::{TASKS, Task};
+use crate::rewards::{TASKS, Task, TaskGeometry};
 use crate::rig::{PolicyFactory, RigConfig, run_episodes};
 use crate::updates::{self, UpdatesCsv};
 
@@ -89,7 +92,7 @@ pub struct TrainConfig {
     pub algorithm: Algorithm,
     /// The learner's configuration.
     pub learner: LearnerConfig,
-    /// Actor threads, each with its own cell and controller.
+    /// Local actor threads, each with its own cell and controller.
     pub actors: usize,
     /// Episodes in the whole run (a resumed run counts those done before).
     pub episodes: u32,
@@ -115,6 +118,10 @@ pub struct TrainConfig {
     pub expert_noise: f32,
     /// A run directory whose replay a fresh agent starts from ("reloaded data").
     pub reload_replay: Option<PathBuf>,
+    /// Cells served by `peg cell`, each driven by an actor of its own beside the local ones.
+    pub cells: Vec<CellAddress>,
+    /// How long an actor waits for its lost remote cell to come back before the run stops.
+    pub reconnect_for: Duration,
     /// The cell, controller and link.
     pub rig: RigConfig,
 }
@@ -138,6 +145,8 @@ impl TrainConfig {
             seed_expert_episodes: 0,
             expert_noise: 0.02,
             reload_replay: None,
+            cells: Vec::new(),
+            reconnect_for: Duration::from_secs(60),
             rig: RigConfig::default(),
         }
     }
@@ -210,6 +219,109 @@ struct EpisodeReport {
     flips: [usize; 2],
 }
 
+/// Where an actor runs its episodes.
+enum ActorCell {
+    /// A cell and controller of its own, in this process.
+    Local(RigConfig),
+    /// A cell served by `peg cell` ([`crate::remote`]).
+    Remote(RemoteCell),
+}
+
+/// What an actor saw of one episode.
+struct Seen {
+    /// Every step.
+    steps: Vec<Step>,
+    /// How it ended: `None` for an episode whose cell was lost part way.
+    end: Option<EndReason>,
+    /// Insert held for 20 ticks.
+    success: bool,
+}
+
+impl ActorCell {
+    /// Runs `request` with `policy`. A remote cell lost part way ends the episode where it
+    /// stopped (logged); one that stays away past its reconnection time is an error.
+    fn run(&mut self, policy: LearnedPolicy, request: EpisodeRequest) -> Result<Seen, Error> {
+        let seen = |o: &EpisodeOutcome| Seen {
+            steps: o.steps.clone(),
+            end: Some(o.end.reason),
+            success: o.success.succeeded(),
+        };
+        match self {
+            Self::Local(rig) => {
+                let mut got = None;
+                let factory: PolicyFactory = Box::new(move || Box::new(policy) as Box<dyn Policy + Send>);
+                run_episodes(rig, factory, vec![request], |o| got = Some(seen(o)), |_, _| {})?;
+                got.ok_or_else(|| Error::Link(format!("episode {} ended without an outcome", request.episode)))
+            }
+            Self::Remote(cell) => {
+                let mut policy = policy;
+                match cell.run_episode(&mut policy, &request) {
+                    Ok(outcome) => Ok(seen(&outcome)),
+                    Err(Error::Interrupted(cut)) => {
+                        let cut = *cut;
+                        eprintln!(
+                            "peg: cell {}: episode {} cut short after {} observations ({}); it is kept as far \
+                             as it went",
+                            cell.address(),
+                            request.episode,
+                            cut.steps.len(),
+                            cut.cause
+                        );
+                        Ok(Seen { steps: cut.steps, end: None, success: cut.success.succeeded() })
+                    }
+                    Err(e) => Err(e),
+                }
+            }
+        }
+    }
+}
+
+/// The local actors, then one per remote cell.
+fn actor_cells(config: &TrainConfig) -> Vec<ActorCell> {
+    let geometry = TaskGeometry::of_cell(&config.rig.cell);
+    let local = (0..config.actors).map(|_| ActorCell::Local(config.rig.clone()));
+    let remote = config
+        .cells
+        .iter()
+        .map(|address| ActorCell::Remote(RemoteCell::new(address.clone(), geometry, config.reconnect_for)));
+    local.chain(remote).collect()
+}
+
+/// What an episode report needs besides the episode.
+#[derive(Debug, Clone, Copy)]
+struct ReportShape {
+    segments: usize,
+    ticks: u32,
+    main: usize,
+    shaped_only: bool,
+    /// The resume generation, in the high half of replay's episode ids.
+    generation: u64,
+}
+
+impl ReportShape {
+    /// The learner's view of an episode `actor` ran: its transitions, returns, intentions and
+    /// flips.
+    fn report(&self, actor: usize, request: &EpisodeRequest, seen: &Seen, acted: &[ActedStep]) -> EpisodeReport {
+        let episode = self.generation | u64::from(request.episode);
+        let transitions = transitions(&seen.steps, seen.end, acted, episode, self.shaped_only);
+        let (returns, intentions, segment_main_returns) =
+            summarise(&transitions, acted, &seen.steps, self.segments, self.ticks, self.main);
+        // MPO has no intentions: its one task is the shaped reward.
+        let intentions = if self.shaped_only { Vec::new() } else { intentions };
+        let found = flips(&seen.steps);
+        let count = |kind: FlipKind| found.iter().filter(|f| f.kind == kind).count();
+        EpisodeReport {
+            actor,
+            transitions,
+            intentions,
+            segment_main_returns,
+            returns,
+            success: seen.success,
+            flips: [count(FlipKind::Drop), count(FlipKind::Poke)],
+        }
+    }
+}
+
 /// What a finished run did.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TrainSummary {
@@ -233,13 +345,13 @@ fn io_format(path: &Path, e: impl std::fmt::Display) -> Error {
 fn summarise(
     transitions: &[Transition],
     acted: &[ActedStep],
-    outcome: &EpisodeOutcome,
+    steps: &[Step],
     segments: usize,
     ticks: u32,
     main: usize,
 ) -> ([f64; TASKS], Vec<usize>, Vec<f64>) {
     let mut returns = [0.0; TASKS];
-    for s in outcome.steps.iter().skip(1) {
+    for s in steps.iter().skip(1) {
         for (total, r) in returns.iter_mut().zip(s.rewards) {
             *total += r;
         }
@@ -274,8 +386,11 @@ fn plan(algorithm: Algorithm, scheduler: &Scheduler, segments: usize, rng: &mut 
 
 /// Trains as `config` says, calling `progress` after every episode.
 pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) -> Result<TrainSummary, Error> {
-    if config.actors == 0 || config.episodes == 0 || config.checkpoint_every == 0 || config.segments == 0 {
-        return Err(Error::Usage("actors, episodes, checkpoint-every and segments must be at least 1".into()));
+    if config.episodes == 0 || config.checkpoint_every == 0 || config.segments == 0 {
+        return Err(Error::Usage("episodes, checkpoint-every and segments must be at least 1".into()));
+    }
+    if config.actors + config.cells.len() == 0 {
+        return Err(Error::Usage("no actor: give at least one local actor or one remote cell".into()));
     }
     if !(config.updates_per_step.is_finite() && config.updates_per_step >= 0.0) {
         return Err(Error::Usage("updates per step must be a finite number ≥ 0".into()));
@@ -363,7 +478,16 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     let (report_tx, report_rx) = unbounded::<Result<EpisodeReport, Error>>();
     let mut planners = Vec::new();
     let mut handles = Vec::new();
-    for actor in 0..config.actors.min(remaining.max(1) as usize) {
+    let shape = ReportShape {
+        segments: config.segments,
+        ticks,
+        main,
+        shaped_only,
+        generation: u64::from(state.generation) << 32,
+    };
+    let cells = actor_cells(config);
+    let actors = cells.len();
+    for (actor, mut cell) in cells.into_iter().enumerate().take(remaining.max(1) as usize) {
         // Room for one plan: the learner sends the next only once the actor has taken this one.
         let (plan_tx, plan_rx) = bounded::<EpisodePlan>(1);
         let first = EpisodePlan {
@@ -378,7 +502,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
         let _ = plan_tx.send(first);
         planners.push(plan_tx);
         let requests: Vec<EpisodeRequest> = (episode_base..config.episodes)
-            .filter(|e| (e - episode_base) as usize % config.actors == actor)
+            .filter(|e| (e - episode_base) as usize % actors == actor)
             .map(|e| EpisodeRequest {
                 episode: e + 1,
                 seed: config.seed.wrapping_add(e),
@@ -387,10 +511,8 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
                 record: true,
             })
             .collect();
-        let rig = config.rig.clone();
+        let frame = FeatureFrame::of_rig(&config.rig);
         let tx = report_tx.clone();
-        let segments = config.segments;
-        let generation = u64::from(state.generation) << 32;
         let seed = u64::from(config.seed) * 1000 + actor as u64 + u64::from(episode_base) * 7919;
         handles.push(thread::spawn(move || {
             // One episode at a time, each started only once the learner has planned it: the
@@ -402,53 +524,22 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
                     s.snapshot = next.snapshot;
                     s.plans.push_back(next.intentions);
                 }
-                let policy_slot = slot.clone();
-                let frame = FeatureFrame::of_rig(&rig);
-                let factory: PolicyFactory = Box::new(move || {
-                    Box::new(LearnedPolicy::new(
-                        policy_slot,
-                        ticks,
-                        ActMode::Sample,
-                        frame,
-                        seed ^ u64::from(request.episode),
-                    )) as Box<dyn Policy + Send>
-                });
-                let sink = tx.clone();
-                let slot = slot.clone();
-                let result = run_episodes(
-                    &rig,
-                    factory,
-                    vec![request],
-                    move |outcome| {
-                        let episode_steps = slot.lock().ok().and_then(|mut s| s.steps.remove(&outcome.request.episode));
-                        let acted = episode_steps.unwrap_or_default();
-                        let episode = generation | u64::from(outcome.request.episode);
-                        let transitions = transitions(outcome, &acted, episode, shaped_only);
-                        let (returns, intentions, segment_main_returns) =
-                            summarise(&transitions, &acted, outcome, segments, ticks, main);
-                        // MPO has no intentions: its one task is the shaped reward.
-                        let intentions = if shaped_only { Vec::new() } else { intentions };
-                        let success = outcome.success.succeeded();
-                        let seen = flips(&outcome.steps);
-                        let count = |kind: FlipKind| seen.iter().filter(|f| f.kind == kind).count();
-                        let flips = [count(FlipKind::Drop), count(FlipKind::Poke)];
-                        let report = EpisodeReport {
-                            actor,
-                            transitions,
-                            intentions,
-                            segment_main_returns,
-                            returns,
-                            success,
-                            flips,
-                        };
-                        let _ = sink.send(Ok(report));
-                    },
-                    |_, _| {},
+                let policy = LearnedPolicy::new(
+                    slot.clone(),
+                    ticks,
+                    ActMode::Sample,
+                    frame.clone(),
+                    seed ^ u64::from(request.episode),
                 );
-                if let Err(e) = result {
-                    let _ = tx.send(Err(e));
-                    return;
-                }
+                let seen = match cell.run(policy, request) {
+                    Ok(seen) => seen,
+                    Err(e) => {
+                        let _ = tx.send(Err(e));
+                        return;
+                    }
+                };
+                let acted = slot.lock().ok().and_then(|mut s| s.steps.remove(&request.episode)).unwrap_or_default();
+                let _ = tx.send(Ok(shape.report(actor, &request, &seen, &acted)));
             }
         }));
     }

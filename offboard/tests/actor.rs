@@ -65,7 +65,7 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
     // The intentions split the episode in three.
     assert_eq!((acted[0].task, acted[25].task, acted[59].task), (0, 3, 6));
 
-    let episode = transitions(&outcome, &acted, 1, false);
+    let episode = transitions(&outcome.steps, Some(outcome.end.reason), &acted, 1, false);
     assert_eq!(episode.len(), acted.len() - 1);
     for (i, t) in episode.iter().enumerate() {
         assert_eq!((t.observation.len(), t.action.len(), t.rewards.len()), (STACKED, ACTION_DIM, TASKS));
@@ -77,7 +77,7 @@ fn an_untrained_agent_drives_the_cell_and_its_episode_becomes_chained_transition
         assert_eq!(t.last, i + 1 == episode.len());
         assert!(!t.terminal, "a time limit is not a terminal state");
     }
-    let shaped = transitions(&outcome, &acted, 1, true);
+    let shaped = transitions(&outcome.steps, Some(outcome.end.reason), &acted, 1, true);
     assert!(shaped.iter().all(|t| t.rewards.len() == 1));
 
     let dims = agent.dims();

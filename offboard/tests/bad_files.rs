@@ -182,6 +182,28 @@ fn every_file_peg_reads_is_refused_when_damaged_naming_it_and_left_as_it_was() {
     for damage in [Some(DIRECTORY), Some(WRONG_MAGIC)] {
         rows.refuses("peg train --resume (replay.log)", &resume, &run, &run.join("replay.log"), damage);
     }
+    // A file of remote cells' addresses.
+    let cells_dir = dir.join("cells");
+    std::fs::create_dir_all(&cells_dir).unwrap();
+    let cells = cells_dir.join("cells.txt");
+    std::fs::write(&cells, "# the fleet\n127.0.0.1:7000\n").unwrap();
+    let not_an_address: Damage = ("a line that is no address", |_| Some(b"127.0.0.1:7000\nthe-cell\n".to_vec()));
+    let port_too_big: Damage = ("a port over 65535", |_| Some(b"127.0.0.1:99999\n".to_vec()));
+    let comments_only: Damage = ("comments only", |_| Some(b"# nothing yet\n\n".to_vec()));
+    let cells_out = dir.join("cells-run");
+    for damage in [
+        None,
+        Some(DIRECTORY),
+        Some(EMPTY),
+        Some(comments_only),
+        Some(GARBAGE),
+        Some(not_an_address),
+        Some(port_too_big),
+    ] {
+        let args = ["train", "--episodes", "1", "--cells-file", s(&cells), "--out", s(&cells_out)];
+        rows.refuses("peg train --cells-file (address list)", &args, &cells_dir, &cells, damage);
+        assert!(!cells_out.exists(), "a refused address list started a run");
+    }
     for damage in [None, Some(DIRECTORY), Some(GARBAGE)] {
         rows.refuses(
             "peg plot --run (metrics.csv)",
@@ -233,10 +255,14 @@ fn a_file_or_directory_without_permission_is_refused_naming_it() {
     let config = dir.join("controller.toml");
     std::fs::write(&config, "").unwrap();
     mode(&config, 0o000);
+    let cells = dir.join("cells.txt");
+    std::fs::write(&cells, "127.0.0.1:7000\n").unwrap();
+    mode(&cells, 0o000);
     let (eval_out, inside_locked) = (dir.join("eval-out"), locked.join("c"));
     let binary = dir.join("peg");
     std::fs::copy(env!("CARGO_BIN_EXE_peg"), &binary).unwrap();
-    let rows: [(&str, Vec<&str>, &Path); 4] = [
+    let cells_out = dir.join("cells-run");
+    let rows: [(&str, Vec<&str>, &Path); 5] = [
         (
             "eval --checkpoint, unreadable",
             vec!["eval", "--checkpoint", s(&checkpoint), "--out", s(&eval_out)],
@@ -249,6 +275,11 @@ fn a_file_or_directory_without_permission_is_refused_naming_it() {
         ),
         ("collect --out, inside it", vec!["collect", "--episodes", "1", "--out", s(&inside_locked)], &locked),
         ("--config, unreadable", vec!["run", "--episodes", "1", "--config", s(&config)], &config),
+        (
+            "train --cells-file, unreadable",
+            vec!["train", "--episodes", "1", "--cells-file", s(&cells), "--out", s(&cells_out)],
+            &cells,
+        ),
     ];
     for (what, args, named) in rows {
         let before = snapshot(&dir);

@@ -1,9 +1,11 @@
 //! `peg`: the command line of the cell.
 
+use std::io::Write as _;
+use std::net::TcpListener;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -13,6 +15,7 @@ use rt_controller::ControllerConfig;
 use offboard::Error;
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use offboard::policy::{EpisodeRequest, Policy};
+use offboard::remote::CellAddress;
 use offboard::report::{self, EpisodeRecord, Summary};
 use offboard::rig::{Clock, LinkKind, PolicyFactory, RigConfig, run_episodes};
 
@@ -31,6 +34,9 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a trained agent: the policy's mean on the main task, with its flips.
     Eval(EvalArgs),
+    /// Serve one cell (the simulated robot and its controller, in lockstep) to learners over
+    /// the learner link, for `peg train --cells`; one learner at a time, until stopped.
+    Cell(CellArgs),
     /// Collect episodes of a noisy behaviour into a replay log, for `peg train --reload-replay`.
     Collect(CollectArgs),
     /// Draw a training run's figures: rewards.png and intentions.png from its metrics.csv,
@@ -104,6 +110,19 @@ struct EpisodeArgs {
     /// Initial tip orientation.
     #[arg(long, value_enum, default_value = "random")]
     orientation: Orientation,
+    #[command(flatten)]
+    rig: RigArgs,
+}
+
+impl EpisodeArgs {
+    fn rig(&self) -> Result<RigConfig, Error> {
+        self.rig.rig()
+    }
+}
+
+/// The cell and its controller: shared by every command that runs one.
+#[derive(Args)]
+struct RigArgs {
     /// Ticks per episode, 20 per second (default: the configuration's, 600).
     #[arg(long)]
     episode_ticks: Option<u32>,
@@ -113,7 +132,7 @@ struct EpisodeArgs {
     config: Option<PathBuf>,
 }
 
-impl EpisodeArgs {
+impl RigArgs {
     /// The cell, controller and link: the controller from `--config` (or the defaults), with
     /// `--episode-ticks` in place of its episode length.
     fn rig(&self) -> Result<RigConfig, Error> {
@@ -177,9 +196,20 @@ struct TrainArgs {
     /// Which agent.
     #[arg(long, value_enum, default_value = "sacx-rhpo")]
     algo: Algo,
-    /// Actor threads, each with its own cell and controller.
-    #[arg(long, default_value_t = 1)]
-    actors: usize,
+    /// Local actor threads, each with its own cell and controller (default: 1, or 0 with
+    /// remote cells).
+    #[arg(long)]
+    actors: Option<usize>,
+    /// Remote cells served by `peg cell`, HOST:PORT,HOST:PORT,…, each driven by an actor of
+    /// its own beside the local ones.
+    #[arg(long, conflicts_with = "cells_file")]
+    cells: Option<String>,
+    /// A file of remote cells' addresses, one HOST:PORT per line (`#` starts a comment line).
+    #[arg(long)]
+    cells_file: Option<PathBuf>,
+    /// Seconds an actor waits for its lost remote cell to come back before the run stops.
+    #[arg(long, default_value_t = 60.0)]
+    reconnect_for: f64,
     /// Episodes in the whole run (a resumed run counts those done before).
     #[arg(long, default_value_t = 100)]
     episodes: u32,
@@ -228,6 +258,15 @@ struct TrainArgs {
 }
 
 #[derive(Args)]
+struct CellArgs {
+    /// Address to listen on, HOST:PORT (port 0: any free port; the address taken is printed).
+    #[arg(long)]
+    listen: String,
+    #[command(flatten)]
+    rig: RigArgs,
+}
+
+#[derive(Args)]
 struct CollectArgs {
     /// Which behaviour acts.
     #[arg(long, value_enum, default_value = "expert")]
@@ -268,6 +307,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
+        Command::Cell(args) => cell(args),
         Command::Collect(args) => collect(args),
         Command::Plot { run } => offboard::plots::plot_run(&run).map(|paths| {
             for p in paths {
@@ -396,7 +436,13 @@ fn train(args: TrainArgs) -> Result<(), Error> {
         Algo::Mpo => Algorithm::Mpo,
     };
     let mut config = TrainConfig::new(algorithm, args.episodes, args.out);
-    config.actors = args.actors;
+    config.cells = match (&args.cells, &args.cells_file) {
+        (Some(list), _) => CellAddress::parse_list(list)?,
+        (None, Some(file)) => CellAddress::read_list(file)?,
+        (None, None) => Vec::new(),
+    };
+    config.actors = args.actors.unwrap_or(if config.cells.is_empty() { 1 } else { 0 });
+    config.reconnect_for = seconds("--reconnect-for", args.reconnect_for)?;
     config.resume = args.resume;
     config.seed = args.episode.seed;
     config.orientation = args.episode.orientation.into();
@@ -446,6 +492,23 @@ fn train(args: TrainArgs) -> Result<(), Error> {
         config.out.display()
     );
     Ok(())
+}
+
+/// A duration in seconds from the command line: finite and not negative.
+fn seconds(option: &str, value: f64) -> Result<Duration, Error> {
+    Duration::try_from_secs_f64(value)
+        .map_err(|_| Error::Usage(format!("{option} must be a number of seconds ≥ 0, not {value}")))
+}
+
+fn cell(args: CellArgs) -> Result<(), Error> {
+    let config = args.rig.rig()?;
+    let listener = TcpListener::bind(&args.listen)
+        .map_err(|e| Error::Usage(format!("cannot listen on {:?}: {e} (expected HOST:PORT)", args.listen)))?;
+    let bound = listener.local_addr()?;
+    // The first line of standard output says where the cell is, for launchers to read.
+    println!("listening on {bound}");
+    std::io::stdout().flush()?;
+    offboard::remote::serve(&config, &listener, |line| eprintln!("peg cell {bound}: {line}"))
 }
 
 fn collect(args: CollectArgs) -> Result<(), Error> {

@@ -368,10 +368,11 @@ impl Policy for FaultyLearner {
     }
 }
 
-/// `hil-policy`: connects to a controller and runs `episodes` scripted episodes from `seed`,
-/// printing a [`PolicyReport`] line for each.
+/// `hil-policy`: connects to a controller configured as `config` and runs `episodes` scripted
+/// episodes from `seed`, printing a [`PolicyReport`] line for each.
 pub fn run_policy(
     controller: SocketAddr,
+    config: &ControllerConfig,
     episodes: u32,
     seed: u32,
     orientation: OrientationRequest,
@@ -379,7 +380,8 @@ pub fn run_policy(
 ) -> Result<Vec<PolicyReport>, Error> {
     let cell = CellConfig::default();
     let link = TcpLearnerEnd::new(TcpStream::connect(controller)?)?;
-    let mut session = LearnerSession::connect(link, TaskGeometry::of_cell(&cell), Duration::from_secs(30))?;
+    let mut session =
+        LearnerSession::connect(link, TaskGeometry::of_cell(&cell), config.digest(), Duration::from_secs(30))?;
     let expert = ScriptedExpert::new(ExpertGeometry::of_cell(&cell), ExpertConfig::default());
     let mut policy = FaultyLearner { expert, faults, first_episode: true };
     let mut reports = Vec::new();

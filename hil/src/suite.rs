@@ -350,7 +350,7 @@ fn fault_args(plan: &FaultPlan) -> Vec<String> {
     args
 }
 
-fn learner_args(learner: &Learner, controller: SocketAddr) -> Vec<String> {
+fn learner_args(learner: &Learner, controller: SocketAddr, config: Option<&Path>) -> Vec<String> {
     let mut args = vec![
         "--connect".to_string(),
         controller.to_string(),
@@ -368,6 +368,9 @@ fn learner_args(learner: &Learner, controller: SocketAddr) -> Vec<String> {
     }
     if let Some(t) = f.die_at {
         args.extend(["--die-at".into(), t.to_string()]);
+    }
+    if let Some(config) = config {
+        args.extend(["--config".into(), s(config)]);
     }
     args
 }
@@ -428,8 +431,12 @@ fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
     let (address, mut controller_out) = controller.listening()?;
     let mut learners = Vec::new();
     for (i, learner) in case.learners.iter().enumerate() {
-        let mut policy =
-            Process::spawn(bins, "hil-policy", &learner_args(learner, address), &dir.join(format!("policy{i}.err")))?;
+        let mut policy = Process::spawn(
+            bins,
+            "hil-policy",
+            &learner_args(learner, address, options.config.as_deref()),
+            &dir.join(format!("policy{i}.err")),
+        )?;
         let mut stdout = String::new();
         if let Some(out) = policy.child.stdout.as_mut() {
             out.read_to_string(&mut stdout)?;

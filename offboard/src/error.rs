@@ -15,7 +15,7 @@ pub enum Error {
     #[error("learner link: {0}")]
     Link(String),
     /// The controller refused a request.
-    #[error("the controller refused: {0:?}")]
+    #[error("the controller refused: {}", refusal(.0))]
     Rejected(RejectReason),
     /// A socket or stream failed.
     #[error("i/o: {0}")]
@@ -74,5 +74,22 @@ impl Error {
     /// An I/O error on `path`, naming it.
     pub fn file(path: &std::path::Path, source: std::io::Error) -> Self {
         Self::File { path: path.display().to_string(), source }
+    }
+}
+
+/// What a refusal means, in words.
+fn refusal(reason: &RejectReason) -> String {
+    match reason {
+        RejectReason::VersionMismatch { controller_version } => format!(
+            "it speaks learner-link protocol version {controller_version}, this learner {}",
+            protocol::link::PROTOCOL_VERSION
+        ),
+        RejectReason::DigestMismatch { controller_digest } => format!(
+            "it is configured for another learner (digest {controller_digest:#018x}): its tick period, episode \
+             length, action limits or safety thresholds differ from this learner's (give both the same --config and \
+             --episode-ticks)"
+        ),
+        RejectReason::NotNow => "the request came at a time it cannot take it".into(),
+        RejectReason::ResetFailed => "the cell did not confirm its reset in time".into(),
     }
 }

@@ -91,9 +91,11 @@ pub struct LearnerSession<L: LearnerEnd> {
 }
 
 impl<L: LearnerEnd> LearnerSession<L> {
-    /// Shakes hands with the controller (expecting any configuration).
-    pub fn connect(mut link: L, geometry: TaskGeometry, timeout: Duration) -> Result<Self, Error> {
-        link.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: 0 }))?;
+    /// Shakes hands with the controller, for the controller configuration whose
+    /// [`digest`](rt_controller::ControllerConfig::digest) is `digest`: a controller configured
+    /// otherwise refuses.
+    pub fn connect(mut link: L, geometry: TaskGeometry, digest: u64, timeout: Duration) -> Result<Self, Error> {
+        link.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: digest }))?;
         match link.recv_timeout(timeout)? {
             Some(ControllerMsg::Hello(h)) if h.protocol_version == PROTOCOL_VERSION => {
                 Ok(Self { link, geometry, timeout })

@@ -56,15 +56,18 @@ pub fn serve_connection(config: &RigConfig, stream: TcpStream, mut log: impl FnM
 pub struct RemoteCell {
     address: CellAddress,
     geometry: TaskGeometry,
+    digest: u64,
     reconnect_for: Duration,
     session: Option<LearnerSession<TcpLearnerEnd>>,
 }
 
 impl RemoteCell {
-    /// A cell at `address`, whose rewards are computed with `geometry`; after a loss it is
-    /// waited for at most `reconnect_for`.
-    pub fn new(address: CellAddress, geometry: TaskGeometry, reconnect_for: Duration) -> Self {
-        Self { address, geometry, reconnect_for, session: None }
+    /// A cell at `address`, for a learner built for `rig` (the cell must run the same
+    /// controller configuration, and its rewards are computed with `rig`'s geometry); after a
+    /// loss it is waited for at most `reconnect_for`.
+    pub fn new(address: CellAddress, rig: &RigConfig, reconnect_for: Duration) -> Self {
+        let (geometry, digest) = (TaskGeometry::of_cell(&rig.cell), rig.controller.digest());
+        Self { address, geometry, digest, reconnect_for, session: None }
     }
 
     /// Where the cell is.
@@ -104,7 +107,7 @@ impl RemoteCell {
         let mut pause = Duration::from_millis(50);
         let session = loop {
             let attempt = self.address.connect().and_then(|stream| {
-                LearnerSession::connect(TcpLearnerEnd::new(stream)?, self.geometry, MESSAGE_TIMEOUT)
+                LearnerSession::connect(TcpLearnerEnd::new(stream)?, self.geometry, self.digest, MESSAGE_TIMEOUT)
             });
             match attempt {
                 Ok(session) => break session,

@@ -194,7 +194,6 @@ pub fn run_episodes(
     on_outcome: impl FnMut(&EpisodeOutcome) + Send,
     on_tick: impl FnMut(&Cell, &TickReport),
 ) -> Result<Option<TimingReport>, Error> {
-    let geometry = TaskGeometry::of_cell(&config.cell);
     match config.link {
         LinkKind::Inproc => {
             let (controller_end, learner_end) = in_process(64);
@@ -202,7 +201,6 @@ pub fn run_episodes(
                 config,
                 move || Ok(controller_end),
                 move || Ok(learner_end),
-                geometry,
                 make_policy,
                 requests,
                 on_outcome,
@@ -218,7 +216,7 @@ pub fn run_episodes(
                 move || -> Result<TcpControllerEnd, Error> { Ok(TcpControllerEnd::new(listener.accept()?.0)?) };
             let connect =
                 move || -> Result<TcpLearnerEnd, Error> { Ok(TcpLearnerEnd::new(TcpStream::connect(address)?)?) };
-            drive(config, accept, connect, geometry, make_policy, requests, on_outcome, on_tick)
+            drive(config, accept, connect, make_policy, requests, on_outcome, on_tick)
         }
     }
 }
@@ -228,7 +226,6 @@ fn drive<C, L>(
     config: &RigConfig,
     controller_end: impl FnOnce() -> Result<C, Error>,
     learner_end: impl FnOnce() -> Result<L, Error> + Send + 'static,
-    geometry: TaskGeometry,
     make_policy: PolicyFactory,
     requests: Vec<EpisodeRequest>,
     mut on_outcome: impl FnMut(&EpisodeOutcome) + Send,
@@ -238,10 +235,11 @@ where
     C: ControllerEnd + Send + 'static,
     L: LearnerEnd + Send + 'static,
 {
+    let (geometry, digest) = (TaskGeometry::of_cell(&config.cell), config.controller.digest());
     let (outcomes_tx, outcomes_rx) = channel::<Result<EpisodeOutcome, Error>>();
     let learner = thread::spawn(move || {
         let run = || -> Result<(), Error> {
-            let mut session = LearnerSession::connect(learner_end()?, geometry, Duration::from_secs(30))?;
+            let mut session = LearnerSession::connect(learner_end()?, geometry, digest, Duration::from_secs(30))?;
             let mut policy = make_policy();
             for request in &requests {
                 let outcome = session.run_episode(policy.as_mut(), request)?;

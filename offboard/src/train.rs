@@ -45,7 +45,7 @@ use crate::flips::{FlipKind, flips};
 use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy, Step};
 use crate::remote::{CellAddress, RemoteCell};
 use crate::report::write_atomic;
-use crate::rewards::{TASKS, Task, TaskGeometry};
+use crate::rewards::{TASKS, Task};
 use crate::rig::{PolicyFactory, RigConfig, run_episodes};
 use crate::updates::{self, UpdatesCsv};
 
@@ -278,12 +278,11 @@ impl ActorCell {
 
 /// The local actors, then one per remote cell.
 fn actor_cells(config: &TrainConfig) -> Vec<ActorCell> {
-    let geometry = TaskGeometry::of_cell(&config.rig.cell);
     let local = (0..config.actors).map(|_| ActorCell::Local(config.rig.clone()));
     let remote = config
         .cells
         .iter()
-        .map(|address| ActorCell::Remote(RemoteCell::new(address.clone(), geometry, config.reconnect_for)));
+        .map(|address| ActorCell::Remote(RemoteCell::new(address.clone(), &config.rig, config.reconnect_for)));
     local.chain(remote).collect()
 }
 

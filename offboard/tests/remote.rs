@@ -13,7 +13,6 @@ use learner::replay_log::ReplayLog;
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use offboard::policy::{EpisodeOutcome, EpisodeRequest, Policy};
 use offboard::remote::{CellAddress, RemoteCell, serve_connection};
-use offboard::rewards::TaskGeometry;
 use offboard::rig::{PolicyFactory, RigConfig, run_episodes};
 use protocol::link::OrientationRequest;
 
@@ -44,7 +43,7 @@ fn a_remote_cell_gives_the_same_observations_bit_for_bit_as_an_in_process_one() 
     let address = CellAddress::parse(&listener.local_addr().unwrap().to_string()).unwrap();
     let served = config.clone();
     let server = std::thread::spawn(move || serve_connection(&served, listener.accept().unwrap().0, |_| {}));
-    let mut cell = RemoteCell::new(address, TaskGeometry::of_cell(&config.cell), Duration::from_secs(10));
+    let mut cell = RemoteCell::new(address, &config, Duration::from_secs(10));
     let mut policy = expert();
     let remote: Vec<_> = requests.iter().map(|r| observed(&cell.run_episode(&mut policy, r).unwrap())).collect();
     drop(cell);
@@ -166,4 +165,25 @@ fn a_cell_that_never_answers_stops_the_run_naming_it_once_its_wait_is_over() {
     assert!(stderr.contains(&format!("cell {address} unreachable")), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_learner_built_for_another_controller_configuration_is_refused_at_the_handshake() {
+    let served = RigConfig::default();
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let address = CellAddress::parse(&listener.local_addr().unwrap().to_string()).unwrap();
+    let server = std::thread::spawn(move || serve_connection(&served, listener.accept().unwrap().0, |_| {}));
+    let mut other = RigConfig::default();
+    other.controller.episode_ticks = 300;
+    let mut cell = RemoteCell::new(address, &other, Duration::from_secs(10));
+    let geometry = ExpertGeometry::of_cell(&other.cell);
+    let mut expert = ScriptedExpert::new(geometry, ExpertConfig::default());
+    let refused = cell.run_episode(&mut expert, &request(1, 1)).unwrap_err();
+    assert!(
+        matches!(refused, offboard::Error::Rejected(protocol::link::RejectReason::DigestMismatch { .. })),
+        "{refused}"
+    );
+    assert!(refused.to_string().contains("configured for another learner"), "{refused}");
+    drop(cell);
+    server.join().unwrap().unwrap();
 }

@@ -12,7 +12,7 @@
 //!
 //! | direction | message | content | tag |
 //! |---|---|---|---|
-//! | learner → controller | [`link::LearnerMsg::Hello`] | protocol version, expected config digest (0 = any) | – |
+//! | learner → controller | [`link::LearnerMsg::Hello`] | protocol version, the config digest it was built for | – |
 //! | controller → learner | [`link::ControllerMsg::Hello`] | protocol version, config digest | – |
 //! | controller → learner | [`link::ControllerMsg::Rejected`] | why a handshake or request was refused | – |
 //! | learner → controller | [`link::LearnerMsg::StartEpisode`] | seed, requested tip orientation | episode, tick 0 |

@@ -39,7 +39,9 @@ pub struct Tag {
 pub struct Hello {
     /// Must equal [`PROTOCOL_VERSION`] on both sides.
     pub protocol_version: u16,
-    /// Digest of the configuration the sender runs (controller) or expects (learner, 0 = any).
+    /// Digest of the configuration the sender runs (controller) or was built for (learner); the
+    /// controller refuses any other (`ControllerConfig::digest`: tick period, episode length,
+    /// action limits, safety thresholds).
     pub config_digest: u64,
 }
 

@@ -255,9 +255,25 @@ impl ControllerConfig {
         Ok(())
     }
 
-    /// A 64-bit FNV-1a digest of the configuration, exchanged in the learner-link handshake.
+    /// A 64-bit FNV-1a digest of what a learner is built for, exchanged in the learner-link
+    /// handshake: the tick period, the episode length, the action limits and the safety
+    /// thresholds (which end episodes). The controller's own IK gains, deadlines and grip force
+    /// are left out: a learner cannot tell them apart.
     pub fn digest(&self) -> u64 {
-        let text = toml::to_string(self).unwrap_or_default();
+        #[derive(Serialize)]
+        struct LearnerFacing<'a> {
+            tick_period: f64,
+            episode_ticks: u32,
+            action: &'a ActionLimits,
+            safety: &'a SafetyConfig,
+        }
+        let facing = LearnerFacing {
+            tick_period: self.tick_period,
+            episode_ticks: self.episode_ticks,
+            action: &self.action,
+            safety: &self.safety,
+        };
+        let text = toml::to_string(&facing).unwrap_or_default();
         text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
     }
 }
@@ -275,6 +291,29 @@ mod tests {
     fn the_defaults_written_out_read_back_the_same() {
         let defaults = ControllerConfig::default();
         assert_eq!(ControllerConfig::from_toml(&defaults.to_toml()).unwrap(), defaults);
+    }
+
+    #[test]
+    fn the_digest_changes_with_what_a_learner_is_built_for_and_only_with_that() {
+        let base = ControllerConfig::default();
+        let digest = base.digest();
+        let mut learner_facing = Vec::new();
+        learner_facing.push(ControllerConfig { episode_ticks: 300, ..base.clone() });
+        learner_facing.push(ControllerConfig { tick_period: 0.1, ..base.clone() });
+        let mut c = base.clone();
+        c.action.max_linear_speed = 0.1;
+        learner_facing.push(c);
+        let mut c = base.clone();
+        c.safety.force_limit = 20.0;
+        learner_facing.push(c);
+        for c in &learner_facing {
+            assert_ne!(c.digest(), digest, "{c:?}");
+        }
+        let mut own = base.clone();
+        own.deadlines.action_deadline = 0.03;
+        own.ik.damping = 1e-3;
+        own.grip_force = 30.0;
+        assert_eq!(own.digest(), digest);
     }
 
     #[test]

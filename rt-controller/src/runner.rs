@@ -175,7 +175,7 @@ impl<L: ControllerEnd> Runner<L> {
                     self.reply(ControllerMsg::Rejected(RejectReason::VersionMismatch {
                         controller_version: PROTOCOL_VERSION,
                     }))
-                } else if hello.config_digest != 0 && hello.config_digest != digest {
+                } else if hello.config_digest != digest {
                     self.reply(ControllerMsg::Rejected(RejectReason::DigestMismatch { controller_digest: digest }))
                 } else {
                     self.handshaken = true;

@@ -92,12 +92,24 @@ fn handshake_reset_and_a_lockstep_episode() {
     // Episode before handshake: refused. Wrong version: refused. Then a good handshake.
     let start = EpisodeStart { tag: Tag { episode: 7, tick: 0 }, seed: 42, orientation: OrientationRequest::Wrong };
     learner.send(&LearnerMsg::StartEpisode(start)).unwrap();
-    learner.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION + 1, config_digest: 0 })).unwrap();
+    learner.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION + 1, config_digest: digest })).unwrap();
+    // A learner built for another configuration, or one that does not say (0), is refused.
+    for other in [0, digest ^ 1] {
+        learner.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: other })).unwrap();
+    }
+    learner.send(&LearnerMsg::StartEpisode(start)).unwrap();
     learner.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: digest })).unwrap();
     tick(&mut r, &mut cell);
     r.finish_tick(&mut cell).unwrap();
     assert_eq!(expect(&mut learner), ControllerMsg::Rejected(RejectReason::NotNow));
     assert!(matches!(expect(&mut learner), ControllerMsg::Rejected(RejectReason::VersionMismatch { .. })));
+    for _ in 0..2 {
+        assert_eq!(
+            expect(&mut learner),
+            ControllerMsg::Rejected(RejectReason::DigestMismatch { controller_digest: digest })
+        );
+    }
+    assert_eq!(expect(&mut learner), ControllerMsg::Rejected(RejectReason::NotNow), "no episode before a handshake");
     assert_eq!(
         expect(&mut learner),
         ControllerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: digest })
@@ -149,9 +161,10 @@ fn silent_learner_in_real_time_holds_then_watchdog() {
     println!("{}", request_realtime(10));
     let config = ControllerConfig::default();
     let k = config.safety.watchdog_ticks;
+    let digest = config.digest();
     let (mut r, mut learner) = runner(config);
     let mut cell = KinematicCell::new();
-    learner.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: 0 })).unwrap();
+    learner.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: digest })).unwrap();
     let start = EpisodeStart { tag: Tag { episode: 1, tick: 0 }, seed: 1, orientation: OrientationRequest::Random };
     learner.send(&LearnerMsg::StartEpisode(start)).unwrap();
     let mut holds = 0;

@@ -2,11 +2,13 @@
 //! the learner-link faults (late actions, a learner that dies).
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use hil::processes::LearnerFaults;
 use protocol::link::OrientationRequest;
+use rt_controller::ControllerConfig;
 
 #[derive(Clone, Copy, ValueEnum)]
 enum Orientation {
@@ -43,6 +45,10 @@ struct Cli {
     /// Fault: exit without a word at this tick of the first episode.
     #[arg(long)]
     die_at: Option<u32>,
+    /// The controller configuration this learner is built for (TOML; default: the defaults):
+    /// the controller refuses a learner built for another.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -58,6 +64,9 @@ fn main() -> std::process::ExitCode {
         late_by: Duration::from_millis(cli.late_by_ms),
         die_at: cli.die_at,
     };
-    let result = hil::processes::run_policy(cli.connect, cli.episodes, cli.seed, orientation, faults);
+    let result =
+        ControllerConfig::from_file_or_default(cli.config.as_deref()).map_err(hil::Error::from).and_then(|config| {
+            hil::processes::run_policy(cli.connect, &config, cli.episodes, cli.seed, orientation, faults)
+        });
     hil::cli::finish("hil-policy", result)
 }

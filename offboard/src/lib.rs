@@ -30,6 +30,7 @@ pub mod remote;
 pub mod report;
 pub mod rewards;
 pub mod rig;
+pub mod secure_link;
 #[cfg(feature = "learning")]
 pub mod train;
 #[cfg(feature = "learning")]

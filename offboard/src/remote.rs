@@ -1,7 +1,9 @@
 //! Cells as services. [`serve`] is `peg cell --listen`: one cell (the sim target and the
 //! rt-controller in lockstep) behind a TCP listener, serving one learner connection at a time.
 //! [`RemoteCell`] is a learner's side of one: it runs episodes over the link exactly as an
-//! in-process rig does, and reconnects when the cell has gone and come back.
+//! in-process rig does, and reconnects when the cell has gone and come back. Off this machine
+//! the link must be encrypted and authenticated with a pre-shared key ([`crate::secure_link`]):
+//! neither side will go without one.
 //!
 //! A cell that dies part way through an episode ends that episode where it stopped
 //! ([`Error::Interrupted`] holds what was seen of it); the next episode waits for the cell
@@ -12,12 +14,13 @@ use std::path::Path;
 use std::thread;
 use std::time::{Duration, Instant};
 
-use rt_controller::link::{TcpControllerEnd, TcpLearnerEnd};
+use rt_controller::link::{ControllerEnd, LearnerEnd, TcpControllerEnd, TcpLearnerEnd};
 
 use crate::Error;
 use crate::policy::{EpisodeOutcome, EpisodeRequest, LearnerSession, Policy};
 use crate::rewards::TaskGeometry;
 use crate::rig::{LockstepRig, RigConfig};
+use crate::secure_link::{LinkKey, NoiseControllerEnd, NoiseLearnerEnd};
 
 /// How long a learner waits for any message of a remote cell before calling it lost.
 const MESSAGE_TIMEOUT: Duration = Duration::from_secs(30);
@@ -25,23 +28,49 @@ const MESSAGE_TIMEOUT: Duration = Duration::from_secs(30);
 const MAX_BACKOFF: Duration = Duration::from_secs(2);
 
 /// Serves learner connections on `listener`, one after another, for ever: each gets a fresh
-/// controller and cell. `log` hears of every connection, episode start and end, and error; a
-/// connection that fails is logged and the next one is served.
-pub fn serve(config: &RigConfig, listener: &TcpListener, mut log: impl FnMut(&str)) -> Result<(), Error> {
+/// controller and cell. With a `key`, every connection must complete the Noise handshake
+/// first ([`crate::secure_link`]). `log` hears of every connection, refused handshake, episode
+/// start and end, dropped message, and error; a connection that fails is logged and the next
+/// one is served.
+pub fn serve(
+    config: &RigConfig,
+    listener: &TcpListener,
+    key: Option<&LinkKey>,
+    mut log: impl FnMut(&str),
+) -> Result<(), Error> {
     loop {
         let (stream, peer) = listener.accept()?;
         log(&format!("{peer}: connected"));
-        match serve_connection(config, stream, |line| log(&format!("{peer}: {line}"))) {
-            Ok(()) => log(&format!("{peer}: the learner hung up")),
-            Err(e) => log(&format!("{peer}: {e}")),
+        let mut peer_log = |line: &str| log(&format!("{peer}: {line}"));
+        let served = match key {
+            Some(key) => match NoiseControllerEnd::respond(stream, key) {
+                Ok(link) => serve_link(config, link, &mut peer_log),
+                Err(e) => {
+                    peer_log(&format!("refused: {e}"));
+                    continue;
+                }
+            },
+            None => TcpControllerEnd::new(stream)
+                .map_err(Error::from)
+                .and_then(|link| serve_link(config, link, &mut peer_log)),
+        };
+        match served {
+            Ok(()) => peer_log("the learner hung up"),
+            Err(e) => peer_log(&e.to_string()),
         }
     }
 }
 
-/// Serves one learner connection until the learner hangs up.
-pub fn serve_connection(config: &RigConfig, stream: TcpStream, mut log: impl FnMut(&str)) -> Result<(), Error> {
-    let mut rig = LockstepRig::new(config, TcpControllerEnd::new(stream)?)?;
+/// Serves one learner on `link` until it hangs up.
+pub fn serve_link<L: ControllerEnd>(config: &RigConfig, link: L, mut log: impl FnMut(&str)) -> Result<(), Error> {
+    let mut rig = LockstepRig::new(config, link)?;
+    let mut dropped = 0;
     rig.serve(|_, report| {
+        if report.stats.link_dropped > dropped {
+            let refused = report.stats.link_dropped - dropped;
+            dropped = report.stats.link_dropped;
+            log(&format!("{refused} learner message(s) refused: not authentic or not decodable ({dropped} so far)"));
+        }
         if let Some(tag) = report.tag.filter(|t| t.tick == 0) {
             log(&format!("episode {} started", tag.episode));
         }
@@ -57,17 +86,19 @@ pub struct RemoteCell {
     address: CellAddress,
     geometry: TaskGeometry,
     digest: u64,
+    key: Option<LinkKey>,
     reconnect_for: Duration,
-    session: Option<LearnerSession<TcpLearnerEnd>>,
+    session: Option<LearnerSession<Box<dyn LearnerEnd + Send>>>,
 }
 
 impl RemoteCell {
     /// A cell at `address`, for a learner built for `rig` (the cell must run the same
-    /// controller configuration, and its rewards are computed with `rig`'s geometry); after a
-    /// loss it is waited for at most `reconnect_for`.
-    pub fn new(address: CellAddress, rig: &RigConfig, reconnect_for: Duration) -> Self {
+    /// controller configuration, and its rewards are computed with `rig`'s geometry), over a
+    /// link encrypted with `key` (required unless the cell is on this machine); after a loss it
+    /// is waited for at most `reconnect_for`.
+    pub fn new(address: CellAddress, rig: &RigConfig, key: Option<LinkKey>, reconnect_for: Duration) -> Self {
         let (geometry, digest) = (TaskGeometry::of_cell(&rig.cell), rig.controller.digest());
-        Self { address, geometry, digest, reconnect_for, session: None }
+        Self { address, geometry, digest, key, reconnect_for, session: None }
     }
 
     /// Where the cell is.
@@ -103,11 +134,15 @@ impl RemoteCell {
     }
 
     /// Connects and shakes hands, trying again (with a growing pause) until `deadline`.
-    fn connect(&mut self, deadline: Instant) -> Result<&mut LearnerSession<TcpLearnerEnd>, Error> {
+    fn connect(&mut self, deadline: Instant) -> Result<&mut LearnerSession<Box<dyn LearnerEnd + Send>>, Error> {
         let mut pause = Duration::from_millis(50);
         let session = loop {
-            let attempt = self.address.connect().and_then(|stream| {
-                LearnerSession::connect(TcpLearnerEnd::new(stream)?, self.geometry, self.digest, MESSAGE_TIMEOUT)
+            let attempt = self.address.connect(self.key.is_some()).and_then(|stream| {
+                let link: Box<dyn LearnerEnd + Send> = match &self.key {
+                    Some(key) => Box::new(NoiseLearnerEnd::initiate(stream, key)?),
+                    None => Box::new(TcpLearnerEnd::new(stream)?),
+                };
+                LearnerSession::connect(link, self.geometry, self.digest, MESSAGE_TIMEOUT)
             });
             match attempt {
                 Ok(session) => break session,
@@ -180,9 +215,17 @@ impl CellAddress {
         Ok(addresses)
     }
 
-    /// Resolves the address and connects to the first of its socket addresses that answers.
-    fn connect(&self) -> Result<TcpStream, Error> {
+    /// Resolves the address and connects to the first of its socket addresses that answers;
+    /// without `encrypted`, only to an address of this machine.
+    fn connect(&self, encrypted: bool) -> Result<TcpStream, Error> {
         let resolved: Vec<SocketAddr> = self.0.to_socket_addrs()?.collect();
+        if !encrypted && resolved.iter().any(|a| !a.ip().is_loopback()) {
+            return Err(Error::Usage(format!(
+                "cell {}: the learner link would leave this machine unencrypted; give --key FILE (the cell's key, \
+                 from `peg keygen`)",
+                self.0
+            )));
+        }
         let mut last = Error::Link(format!("{} resolves to no address", self.0));
         for address in resolved {
             match TcpStream::connect_timeout(&address, Duration::from_secs(5)) {

@@ -47,6 +47,7 @@ use crate::remote::{CellAddress, RemoteCell};
 use crate::report::write_atomic;
 use crate::rewards::{TASKS, Task};
 use crate::rig::{PolicyFactory, RigConfig, run_episodes};
+use crate::secure_link::LinkKey;
 use crate::updates::{self, UpdatesCsv};
 
 /// Which agent trains.
@@ -122,6 +123,8 @@ pub struct TrainConfig {
     pub cells: Vec<CellAddress>,
     /// How long an actor waits for its lost remote cell to come back before the run stops.
     pub reconnect_for: Duration,
+    /// The remote cells' pre-shared key ([`crate::secure_link`]); needed off this machine.
+    pub key: Option<LinkKey>,
     /// The cell, controller and link.
     pub rig: RigConfig,
 }
@@ -147,6 +150,7 @@ impl TrainConfig {
             reload_replay: None,
             cells: Vec::new(),
             reconnect_for: Duration::from_secs(60),
+            key: None,
             rig: RigConfig::default(),
         }
     }
@@ -219,7 +223,8 @@ struct EpisodeReport {
     flips: [usize; 2],
 }
 
-/// Where an actor runs its episodes.
+/// Where an actor runs its episodes. (One per actor thread, made once: its size does not matter.)
+#[allow(clippy::large_enum_variant)]
 enum ActorCell {
     /// A cell and controller of its own, in this process.
     Local(RigConfig),
@@ -279,10 +284,9 @@ impl ActorCell {
 /// The local actors, then one per remote cell.
 fn actor_cells(config: &TrainConfig) -> Vec<ActorCell> {
     let local = (0..config.actors).map(|_| ActorCell::Local(config.rig.clone()));
-    let remote = config
-        .cells
-        .iter()
-        .map(|address| ActorCell::Remote(RemoteCell::new(address.clone(), &config.rig, config.reconnect_for)));
+    let remote = config.cells.iter().map(|address| {
+        ActorCell::Remote(RemoteCell::new(address.clone(), &config.rig, config.key.clone(), config.reconnect_for))
+    });
     local.chain(remote).collect()
 }
 

@@ -204,6 +204,19 @@ fn every_file_peg_reads_is_refused_when_damaged_naming_it_and_left_as_it_was() {
         rows.refuses("peg train --cells-file (address list)", &args, &cells_dir, &cells, damage);
         assert!(!cells_out.exists(), "a refused address list started a run");
     }
+    // The learner link's pre-shared key, under both commands that read it.
+    let keys = dir.join("keys");
+    std::fs::create_dir_all(&keys).unwrap();
+    let key = keys.join("link.key");
+    succeed(&["keygen", "--out", s(&key)]);
+    let not_hex: Damage = ("64 characters, not hexadecimal", |_| Some(vec![b'g'; 64]));
+    for damage in [None, Some(DIRECTORY), Some(EMPTY), Some(TRUNCATED), Some(GARBAGE), Some(not_hex)] {
+        let cell = ["cell", "--listen", "127.0.0.1:0", "--key", s(&key)];
+        rows.refuses("peg cell --key (link key)", &cell, &keys, &key, damage);
+        let train = ["train", "--cells", "127.0.0.1:7000", "--key", s(&key), "--out", s(&cells_out)];
+        rows.refuses("peg train --key (link key)", &train, &keys, &key, damage);
+        assert!(!cells_out.exists(), "a refused key started a run");
+    }
     for damage in [None, Some(DIRECTORY), Some(GARBAGE)] {
         rows.refuses(
             "peg plot --run (metrics.csv)",

@@ -12,9 +12,10 @@ use std::time::Duration;
 use learner::replay_log::ReplayLog;
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use offboard::policy::{EpisodeOutcome, EpisodeRequest, Policy};
-use offboard::remote::{CellAddress, RemoteCell, serve_connection};
+use offboard::remote::{CellAddress, RemoteCell, serve_link};
 use offboard::rig::{PolicyFactory, RigConfig, run_episodes};
 use protocol::link::OrientationRequest;
+use rt_controller::link::TcpControllerEnd;
 
 fn request(episode: u32, seed: u32) -> EpisodeRequest {
     EpisodeRequest { episode, seed, orientation: OrientationRequest::Random, stop_on_success: false, record: true }
@@ -42,8 +43,10 @@ fn a_remote_cell_gives_the_same_observations_bit_for_bit_as_an_in_process_one() 
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let address = CellAddress::parse(&listener.local_addr().unwrap().to_string()).unwrap();
     let served = config.clone();
-    let server = std::thread::spawn(move || serve_connection(&served, listener.accept().unwrap().0, |_| {}));
-    let mut cell = RemoteCell::new(address, &config, Duration::from_secs(10));
+    let server = std::thread::spawn(move || {
+        serve_link(&served, TcpControllerEnd::new(listener.accept().unwrap().0).unwrap(), |_| {})
+    });
+    let mut cell = RemoteCell::new(address, &config, None, Duration::from_secs(10));
     let mut policy = expert();
     let remote: Vec<_> = requests.iter().map(|r| observed(&cell.run_episode(&mut policy, r).unwrap())).collect();
     drop(cell);
@@ -172,10 +175,12 @@ fn a_learner_built_for_another_controller_configuration_is_refused_at_the_handsh
     let served = RigConfig::default();
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let address = CellAddress::parse(&listener.local_addr().unwrap().to_string()).unwrap();
-    let server = std::thread::spawn(move || serve_connection(&served, listener.accept().unwrap().0, |_| {}));
+    let server = std::thread::spawn(move || {
+        serve_link(&served, TcpControllerEnd::new(listener.accept().unwrap().0).unwrap(), |_| {})
+    });
     let mut other = RigConfig::default();
     other.controller.episode_ticks = 300;
-    let mut cell = RemoteCell::new(address, &other, Duration::from_secs(10));
+    let mut cell = RemoteCell::new(address, &other, None, Duration::from_secs(10));
     let geometry = ExpertGeometry::of_cell(&other.cell);
     let mut expert = ScriptedExpert::new(geometry, ExpertConfig::default());
     let refused = cell.run_episode(&mut expert, &request(1, 1)).unwrap_err();

@@ -49,6 +49,9 @@ pub struct RunnerStats {
     pub bus_send_errors: u64,
     /// Actions that arrived for an observation other than the one awaited.
     pub stale_actions: u64,
+    /// Learner-link messages the link dropped as undecodable or unauthenticated
+    /// ([`LinkEnd::dropped`](crate::link::LinkEnd::dropped)).
+    pub link_dropped: u64,
     /// Ticks whose work ended after the next tick's deadline (real time).
     pub overruns: u64,
     /// Calls the control path (observe and tick) made to the system allocator. Counted only
@@ -312,6 +315,7 @@ impl<L: ControllerEnd> Runner<L> {
             stop: core::mem::take(&mut self.stop),
         };
         self.stats.stale_actions += u64::from(input.stale_actions);
+        self.stats.link_dropped = self.link.dropped();
         let tag = self.awaiting.take();
         let before = rt_heap::system_calls_on_this_thread();
         let output = self.controller.tick(&input);

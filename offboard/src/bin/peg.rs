@@ -1,7 +1,7 @@
 //! `peg`: the command line of the cell.
 
 use std::io::Write as _;
-use std::net::TcpListener;
+use std::net::{SocketAddr, TcpListener, ToSocketAddrs};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex};
@@ -18,6 +18,7 @@ use offboard::policy::{EpisodeRequest, Policy};
 use offboard::remote::CellAddress;
 use offboard::report::{self, EpisodeRecord, Summary};
 use offboard::rig::{Clock, LinkKind, PolicyFactory, RigConfig, run_episodes};
+use offboard::secure_link::LinkKey;
 
 #[derive(Parser)]
 #[command(name = "peg", version, about = "The under-actuated peg-insertion cell: run, record, replay")]
@@ -37,6 +38,13 @@ enum Command {
     /// Serve one cell (the simulated robot and its controller, in lockstep) to learners over
     /// the learner link, for `peg train --cells`; one learner at a time, until stopped.
     Cell(CellArgs),
+    /// Write a new random pre-shared key for the learner link, for `peg cell --key` and
+    /// `peg train --key` (readable by its owner alone; an existing file is never overwritten).
+    Keygen {
+        /// The key file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Collect episodes of a noisy behaviour into a replay log, for `peg train --reload-replay`.
     Collect(CollectArgs),
     /// Draw a training run's figures: rewards.png and intentions.png from its metrics.csv,
@@ -210,6 +218,10 @@ struct TrainArgs {
     /// Seconds an actor waits for its lost remote cell to come back before the run stops.
     #[arg(long, default_value_t = 60.0)]
     reconnect_for: f64,
+    /// The remote cells' pre-shared key file (`peg keygen`); needed for any cell not on this
+    /// machine.
+    #[arg(long)]
+    key: Option<PathBuf>,
     /// Episodes in the whole run (a resumed run counts those done before).
     #[arg(long, default_value_t = 100)]
     episodes: u32,
@@ -260,8 +272,13 @@ struct TrainArgs {
 #[derive(Args)]
 struct CellArgs {
     /// Address to listen on, HOST:PORT (port 0: any free port; the address taken is printed).
+    /// Any address but a loopback one needs --key.
     #[arg(long)]
     listen: String,
+    /// Pre-shared key file (`peg keygen`): every learner must complete a Noise handshake with
+    /// it, and every message is encrypted and authenticated.
+    #[arg(long)]
+    key: Option<PathBuf>,
     #[command(flatten)]
     rig: RigArgs,
 }
@@ -308,6 +325,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
         Command::Cell(args) => cell(args),
+        Command::Keygen { out } => LinkKey::generate(&out).map(|_| println!("wrote {}", out.display())),
         Command::Collect(args) => collect(args),
         Command::Plot { run } => offboard::plots::plot_run(&run).map(|paths| {
             for p in paths {
@@ -443,6 +461,7 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     };
     config.actors = args.actors.unwrap_or(if config.cells.is_empty() { 1 } else { 0 });
     config.reconnect_for = seconds("--reconnect-for", args.reconnect_for)?;
+    config.key = args.key.as_deref().map(LinkKey::read).transpose()?;
     config.resume = args.resume;
     config.seed = args.episode.seed;
     config.orientation = args.episode.orientation.into();
@@ -502,13 +521,23 @@ fn seconds(option: &str, value: f64) -> Result<Duration, Error> {
 
 fn cell(args: CellArgs) -> Result<(), Error> {
     let config = args.rig.rig()?;
-    let listener = TcpListener::bind(&args.listen)
-        .map_err(|e| Error::Usage(format!("cannot listen on {:?}: {e} (expected HOST:PORT)", args.listen)))?;
+    let key = args.key.as_deref().map(LinkKey::read).transpose()?;
+    let cannot =
+        |e: std::io::Error| Error::Usage(format!("cannot listen on {:?}: {e} (expected HOST:PORT)", args.listen));
+    let addresses: Vec<SocketAddr> = args.listen.to_socket_addrs().map_err(cannot)?.collect();
+    if key.is_none() && addresses.iter().any(|a| !a.ip().is_loopback()) {
+        return Err(Error::Usage(format!(
+            "--listen {}: the learner link would leave this machine unencrypted; give --key FILE (`peg keygen --out \
+             FILE` writes one), or listen on a loopback address",
+            args.listen
+        )));
+    }
+    let listener = TcpListener::bind(&addresses[..]).map_err(cannot)?;
     let bound = listener.local_addr()?;
     // The first line of standard output says where the cell is, for launchers to read.
     println!("listening on {bound}");
     std::io::stdout().flush()?;
-    offboard::remote::serve(&config, &listener, |line| eprintln!("peg cell {bound}: {line}"))
+    offboard::remote::serve(&config, &listener, key.as_ref(), |line| eprintln!("peg cell {bound}: {line}"))
 }
 
 fn collect(args: CollectArgs) -> Result<(), Error> {

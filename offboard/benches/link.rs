@@ -175,7 +175,13 @@ fn main() {
     println!("  in-process channel   {inproc:8.1} µs");
     println!("  TCP, loopback        {tcp:8.1} µs");
     println!("  TCP + Noise          {noise:8.1} µs   ({:.1} µs per message for Noise)", (noise - tcp) / 2.0);
-    println!("  (the tick's action deadline is 40 ms of its 50)");
+    let deadlines = rt_controller::ControllerConfig::default().deadlines;
+    println!(
+        "  (the budget, unchanged: the observation goes out at most {:.0} ms after SYNC, the action is due {:.0} ms \
+         after it)",
+        deadlines.state_window * 1e3,
+        deadlines.action_deadline * 1e3
+    );
 
     println!(
         "\nenvironment ticks per second, scripted expert, {episodes} full episodes per actor, all actors together:"

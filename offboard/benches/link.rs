@@ -144,7 +144,7 @@ fn ticks_per_second(actors: usize, episodes: u32, cells: &[String], key: Option<
 }
 
 fn main() {
-    let episodes: u32 = match std::env::args().nth(1).map(|a| a.parse()) {
+    let episodes: u32 = match std::env::args().skip(1).find(|a| !a.starts_with("--")).map(|a| a.parse()) {
         None => 6,
         Some(Ok(n)) if n > 0 => n,
         Some(_) => {

@@ -228,6 +228,14 @@ fn tick_record(report: &TickReport, injector: &FaultInjector, end: Option<String
 /// `hil-controller`: the 20 Hz runner on `spec`, serving `options.learners` learners in turn.
 /// Prints `listening ADDR` once the learner port is open and returns the run's summary.
 pub fn run_controller(spec: &BusSpec, options: &ControllerOptions) -> Result<ControllerSummary, Error> {
+    // This link is not encrypted: it must not leave the machine (`peg cell --key` is the one
+    // that may).
+    if !options.listen.ip().is_loopback() {
+        return Err(Error::Process(format!(
+            "--listen {}: the learner link is unencrypted here and may listen on a loopback address only",
+            options.listen
+        )));
+    }
     let (bus, _) = AnyBus::open(spec)?;
     let listener = TcpListener::bind(options.listen)?;
     println!("listening {}", listener.local_addr()?);

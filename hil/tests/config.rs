@@ -55,3 +55,15 @@ fn the_window_flags_are_checked_with_the_files_period() {
     let fits = with(&["--config", file.to_str().unwrap(), "--action-deadline-ms", "60"]);
     assert!(fits.status.success(), "{}", String::from_utf8_lossy(&fits.stderr));
 }
+
+#[test]
+fn the_controller_will_not_serve_its_unencrypted_learner_link_off_the_machine() {
+    let controller = Command::new(env!("CARGO_BIN_EXE_hil-controller"))
+        .args(["--udp-bind", "127.0.0.1:0", "--listen", "0.0.0.0:0", "--learners", "0"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&controller.stderr);
+    assert!(!controller.status.success());
+    assert!(stderr.contains("--listen 0.0.0.0:0") && stderr.contains("loopback address only"), "{stderr}");
+    assert!(!String::from_utf8_lossy(&controller.stdout).contains("listening"), "hil-controller listened");
+}

@@ -7,7 +7,7 @@
 //!
 //! A cell that dies part way through an episode ends that episode where it stopped
 //! ([`Error::Interrupted`] holds what was seen of it); the next episode waits for the cell
-//! to be back, for at most [`RemoteCell::reconnect_for`].
+//! to be back, for at most the `reconnect_for` given to [`RemoteCell::new`].
 
 use std::net::{SocketAddr, TcpListener, TcpStream, ToSocketAddrs};
 use std::path::Path;
@@ -104,11 +104,6 @@ impl RemoteCell {
     /// Where the cell is.
     pub fn address(&self) -> &CellAddress {
         &self.address
-    }
-
-    /// How long a lost cell is waited for.
-    pub fn reconnect_for(&self) -> Duration {
-        self.reconnect_for
     }
 
     /// Runs one episode with `policy`, connecting first if need be. A cell lost before the

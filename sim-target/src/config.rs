@@ -38,7 +38,11 @@ pub struct PhysicsConfig {
     pub idle_solver_iterations: u32,
     /// Natural frequency of contacts between moving bodies, Hz.
     pub contact_frequency: f64,
-    /// Natural frequency of contacts with fixed bodies, Hz.
+    /// Natural frequency of contacts with fixed bodies (the floor, the slopes, the socket), Hz.
+    /// 200: at 600, moving the arm 25 µm sideways in a tick while the fingers closed on a peg
+    /// lying on the floor made the wrist read over 15 N, so the scripted expert with Gaussian
+    /// noise of σ = 0.01 on its actions tripped the wrench limit in 25 of 40 episodes (0 of 40
+    /// at 200), and insertion and blocking still behave as their tests require.
     pub static_contact_frequency: f64,
     /// Distance below which contacts are predicted, m (0.5 mm: the hole's 1 mm clearance must not
     /// make every wall of the socket a contact).
@@ -53,7 +57,7 @@ impl Default for PhysicsConfig {
             solver_iterations: 6,
             idle_solver_iterations: 2,
             contact_frequency: 300.0,
-            static_contact_frequency: 600.0,
+            static_contact_frequency: 200.0,
             prediction_distance: 0.0005,
         }
     }

@@ -85,8 +85,8 @@ pub struct CellState {
     pub peg: Isometry3<f64>,
 }
 
-/// Physics steps over which the wrist sensor's reading is averaged (its 100 Hz sample period).
-const SENSOR_WINDOW: u32 = 20;
+/// The wrist sensor's sample period, s (100 Hz): its reading is the average over that window.
+const SENSOR_PERIOD: f64 = 0.01;
 
 /// Datasheet noise of the FT300 (facts file): force N, torque N·m, one σ per axis.
 const FORCE_NOISE: [f64; 3] = [1.2, 1.2, 0.5];
@@ -104,6 +104,8 @@ pub struct Cell {
     link_poses: Vec<Isometry3<f64>>,
     /// Raw wrist load (sensor frame, SI) summed over the current sensor window, and its count.
     window: ([f64; 6], u32),
+    /// Physics steps per sensor sample.
+    sensor_window: u32,
     /// The latest raw sensor sample (sensor frame, SI).
     raw: [f64; 6],
     tare: [f64; 6],
@@ -123,6 +125,7 @@ impl Cell {
         let (world, bodies) = world::build(&config, &model, &shapes, &link_poses, &Isometry3::identity());
         let drives = JointDrives::new(model.limits, posture, config.arm.max_acceleration);
         let gripper = GripperDrive::new(config.gripper.default_force, config.gripper.max_stroke_speed);
+        let sensor_window = ((SENSOR_PERIOD / config.physics.dt).round() as u32).max(1);
         let mut cell = Self {
             config,
             model,
@@ -133,6 +136,7 @@ impl Cell {
             gripper,
             link_poses,
             window: ([0.0; 6], 0),
+            sensor_window,
             raw: [0.0; 6],
             tare: [0.0; 6],
             noise: ChaCha8Rng::seed_from_u64(0),
@@ -170,7 +174,7 @@ impl Cell {
         self.window = ([0.0; 6], 0);
         // Let contacts settle for one sensor window, then zero the wrist sensor with the average
         // of the next, the gripper in free air.
-        for _ in 0..2 * SENSOR_WINDOW {
+        for _ in 0..2 * self.sensor_window {
             self.physics_step();
         }
         self.tare = self.raw;
@@ -270,8 +274,8 @@ impl Cell {
             *s += v;
         }
         *n += 1;
-        if *n == SENSOR_WINDOW {
-            self.raw = sum.map(|s| s / f64::from(SENSOR_WINDOW));
+        if *n == self.sensor_window {
+            self.raw = sum.map(|s| s / f64::from(self.sensor_window));
             self.window = ([0.0; 6], 0);
         }
     }

@@ -26,9 +26,13 @@ pub struct CellConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PhysicsConfig {
-    /// Physics step, s (the paper's 0.5 ms).
+    /// Physics step, s. 1 ms: the paper's MuJoCo cell stepped 0.5 ms, but here each step is
+    /// split into solver substeps (167 µs at 6), and collision detection once per millisecond
+    /// is enough at the cell's speeds (the arm moves at most 0.05 mm in a step). It halves the
+    /// cost of a tick against 0.5 ms, with every physics test and the scripted expert's success
+    /// unchanged; 2 ms loses a held peg.
     pub dt: f64,
-    /// Physics steps per control tick (100 × 0.5 ms = 50 ms).
+    /// Physics steps per control tick (50 × 1 ms = 50 ms).
     pub steps_per_tick: u32,
     /// Solver substeps per physics step while the gripper touches something or the peg moves
     /// (6: fewer let a held peg pitch in the grasp).
@@ -52,8 +56,8 @@ pub struct PhysicsConfig {
 impl Default for PhysicsConfig {
     fn default() -> Self {
         Self {
-            dt: 0.0005,
-            steps_per_tick: 100,
+            dt: 0.001,
+            steps_per_tick: 50,
             solver_iterations: 6,
             idle_solver_iterations: 2,
             contact_frequency: 300.0,

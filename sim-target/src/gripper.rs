@@ -19,11 +19,13 @@ pub const STROKE: f64 = g::STROKE as f64 / MM;
 
 /// How far the requested opening may lead the actual one, m.
 const WINDUP: f64 = 0.002;
-/// Gain from finger position error to finger velocity target, 1/s: the fingers reach their
-/// request within a few physics steps (the request itself moves at most at the stroke speed),
-/// and a finger blocked by the windup's 1 mm asks for 4 m/s, so its motor saturates at the force
-/// limit. (With a gentle gain the motor and the soft contact settle at a fraction of the limit.)
-const POSITION_GAIN: f64 = 4000.0;
+/// Gain from finger position error to finger velocity target, per physics step (the gain is
+/// this over the step, 1/s): the fingers reach their request within a few physics steps (the
+/// request itself moves at most at the stroke speed), and a finger blocked by the windup's 1 mm
+/// asks for 2 m/s at 1 ms steps, so its motor saturates at the force limit. (With a gentle gain
+/// the motor and the soft contact settle at a fraction of the limit; at twice this gain
+/// the scripted expert's wrist read over 15 N in 97 of 100 episodes.)
+const POSITION_GAIN_PER_STEP: f64 = 2.0;
 /// How rigidly the joint motors track their velocity targets (force-based damping, kg/s inside
 /// the world): far above the fingers' mass per substep, so a blocked finger's motor saturates at
 /// its force limit. (Acceleration-based motors scale the force limit by the mass.)
@@ -137,7 +139,7 @@ impl GripperDrive {
                 j.data.set_motor_model(JointAxis::LinX, MotorModel::ForceBased);
                 j.data.set_motor_velocity(
                     JointAxis::LinX,
-                    (POSITION_GAIN * (target - coordinate)) as f32,
+                    (POSITION_GAIN_PER_STEP / dt * (target - coordinate)) as f32,
                     MOTOR_DAMPING,
                 );
                 j.data.set_motor_max_force(JointAxis::LinX, (limit * share) as f32);

@@ -250,16 +250,25 @@ impl Cell {
 
     /// Whether anything needs the full solver: the gripper touches something, or the peg moves.
     fn interacting(&self) -> bool {
+        self.gripper_touching() || self.peg_moving()
+    }
+
+    /// Whether the palm or a finger touches anything (the peg or the scenery).
+    pub fn gripper_touching(&self) -> bool {
         let w = &self.world;
-        let touching = [self.bodies.palm, self.bodies.fingers[0], self.bodies.fingers[1]].iter().any(|b| {
+        [self.bodies.palm, self.bodies.fingers[0], self.bodies.fingers[1]].iter().any(|b| {
             w.bodies[*b]
                 .colliders()
                 .iter()
                 .any(|c| w.narrow_phase.contact_pairs_with(*c).any(|p| p.has_any_active_contact()))
-        });
-        let peg = &w.bodies[self.bodies.peg];
-        // 1 mm/s and 0.05 rad/s, in the world's millimetres.
-        touching || peg.linvel().length() > 1.0 || peg.angvel().length() > 0.05
+        })
+    }
+
+    /// Whether the peg moves faster than 1 mm/s or turns faster than 0.05 rad/s.
+    pub fn peg_moving(&self) -> bool {
+        let peg = &self.world.bodies[self.bodies.peg];
+        // In the world's millimetres.
+        peg.linvel().length() > 1.0 || peg.angvel().length() > 0.05
     }
 
     /// Reads the palm's fixed joint: the load the tool puts on the sensor, in the sensor frame.

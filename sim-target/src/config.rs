@@ -27,15 +27,17 @@ pub struct CellConfig {
 #[serde(default, deny_unknown_fields)]
 pub struct PhysicsConfig {
     /// Physics step, s. 1 ms: the paper's MuJoCo cell stepped 0.5 ms, but here each step is
-    /// split into solver substeps (167 µs at 6), and collision detection once per millisecond
+    /// split into solver substeps (250 µs at 4), and collision detection once per millisecond
     /// is enough at the cell's speeds (the arm moves at most 0.05 mm in a step). It halves the
     /// cost of a tick against 0.5 ms, with every physics test and the scripted expert's success
-    /// unchanged; 2 ms loses a held peg.
+    /// unchanged; at 1.25 ms the scripted expert's wrist reads over 15 N at once, and 2 ms loses
+    /// a held peg.
     pub dt: f64,
     /// Physics steps per control tick (50 × 1 ms = 50 ms).
     pub steps_per_tick: u32,
-    /// Solver substeps per physics step while the gripper touches something or the peg moves
-    /// (6: fewer let a held peg pitch in the grasp).
+    /// Solver substeps per physics step while the gripper touches something or the peg moves.
+    /// 4: in 15 s of carrying and turning, a held peg turns 0.10° in the grasp and slides
+    /// 0.14 mm, against 0.12° and 0.23 mm with 6 at 0.5 ms steps (0.13° and 0.13 mm with 3).
     pub solver_iterations: u32,
     /// Solver substeps per physics step while nothing interacts (the arm moving in free air over
     /// a resting peg).
@@ -58,7 +60,7 @@ impl Default for PhysicsConfig {
         Self {
             dt: 0.001,
             steps_per_tick: 50,
-            solver_iterations: 6,
+            solver_iterations: 4,
             idle_solver_iterations: 2,
             contact_frequency: 300.0,
             static_contact_frequency: 200.0,

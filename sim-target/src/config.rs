@@ -36,8 +36,9 @@ pub struct PhysicsConfig {
     /// Physics steps per control tick (50 × 1 ms = 50 ms).
     pub steps_per_tick: u32,
     /// Solver substeps per physics step while the gripper touches something or the peg moves.
-    /// 4: in 15 s of carrying and turning, a held peg turns 0.10° in the grasp and slides
-    /// 0.14 mm, against 0.12° and 0.23 mm with 6 at 0.5 ms steps (0.13° and 0.13 mm with 3).
+    /// 4: in 15 s of carrying and turning, a held peg turns 0.23° in the grasp and slides
+    /// 0.11 mm, against 0.12° and 0.23 mm with 6 at 0.5 ms steps (0.07° with 5, 0.09° with 6;
+    /// the scripted expert inserts every time with each).
     pub solver_iterations: u32,
     /// Solver substeps per physics step while nothing interacts (the arm moving in free air over
     /// a resting peg).

@@ -9,7 +9,7 @@ use rapier3d::prelude::PhysicsWorld;
 
 use crate::Error;
 use crate::arm::{ArmModel, JOINTS, JointDrives};
-use crate::config::CellConfig;
+use crate::config::{CellConfig, SENSOR_PERIOD};
 use crate::geometry;
 use crate::gripper::{GripperCommand, GripperDrive, GripperReading};
 use crate::world::{self, Bodies, MM, Shapes, to_si_pose, to_sim_pose};
@@ -85,8 +85,6 @@ pub struct CellState {
     pub peg: Isometry3<f64>,
 }
 
-/// The wrist sensor's sample period, s (100 Hz): its reading is the average over that window.
-const SENSOR_PERIOD: f64 = 0.01;
 
 /// Datasheet noise of the FT300 (facts file): force N, torque N·m, one σ per axis.
 const FORCE_NOISE: [f64; 3] = [1.2, 1.2, 0.5];

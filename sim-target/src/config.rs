@@ -4,6 +4,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 
+/// The control tick the cell's nodes answer, s (20 Hz).
+pub const CONTROL_TICK: f64 = 0.05;
+/// The wrist sensor's sample period, s (100 Hz): its reading is the average over that window.
+pub const SENSOR_PERIOD: f64 = 0.01;
+
 /// The cell's configuration.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -197,6 +202,16 @@ impl CellConfig {
         {
             return Err(Error::Config("physics.steps_per_tick and the solver iterations must be at least 1".into()));
         }
+        let tick = self.physics.dt * f64::from(self.physics.steps_per_tick);
+        if (tick - CONTROL_TICK).abs() > 1e-9 {
+            return Err(Error::Config(format!(
+                "physics.dt × physics.steps_per_tick must be the 50 ms control tick, got {:.4} s",
+                tick
+            )));
+        }
+        if self.physics.dt > SENSOR_PERIOD {
+            return Err(Error::Config("physics.dt must be at most the wrist sensor's 10 ms sample period".into()));
+        }
         if self.gripper.finger_mass >= 0.4 {
             return Err(Error::Config("gripper.finger_mass must leave mass for the palm (< 0.4 kg)".into()));
         }
@@ -204,5 +219,24 @@ impl CellConfig {
             return Err(Error::Config("gripper.default_force must be within 20–235 N".into()));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn physics(text: &str) -> Result<CellConfig, Error> {
+        CellConfig::from_toml(&format!("[physics]\n{text}"))
+    }
+
+    #[test]
+    fn the_physics_step_must_divide_the_control_tick_into_sensor_windows() {
+        assert!(CellConfig::default().validate().is_ok());
+        assert!(physics("dt = 0.0005\nsteps_per_tick = 100").is_ok());
+        let short = physics("dt = 0.0005").unwrap_err().to_string();
+        assert!(short.contains("50 ms control tick") && short.contains("0.0250"), "{short}");
+        let coarse = physics("dt = 0.025\nsteps_per_tick = 2").unwrap_err().to_string();
+        assert!(coarse.contains("10 ms sample period"), "{coarse}");
     }
 }

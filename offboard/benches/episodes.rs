@@ -143,7 +143,10 @@ fn phase_table(episodes: u32, cell: &CellConfig) {
         "{} scripted episodes ({episodes} per orientation, one actor), {} inserted, {} ticks:",
         run.episodes, run.successes, run.ticks
     );
-    println!("  {:<31} {:>7} {:>7} {:>12} {:>11}", "phase at the tick's start", "ticks", "share", "ms per tick", "× real time");
+    println!(
+        "  {:<31} {:>7} {:>7} {:>12} {:>11}",
+        "phase at the tick's start", "ticks", "share", "ms per tick", "× real time"
+    );
     for (i, phase) in Phase::ALL.iter().enumerate() {
         if ticks[i] == 0 {
             continue;
@@ -222,9 +225,10 @@ fn main() {
     let config_path = args.get(1).map(String::as_str);
     let cell = match config_path {
         None => CellConfig::default(),
-        Some(path) => match std::fs::read_to_string(path).map_err(|e| e.to_string()).and_then(|text| {
-            CellConfig::from_toml(&text).map_err(|e| e.to_string())
-        }) {
+        Some(path) => match std::fs::read_to_string(path)
+            .map_err(|e| e.to_string())
+            .and_then(|text| CellConfig::from_toml(&text).map_err(|e| e.to_string()))
+        {
             Ok(cell) => cell,
             Err(e) => {
                 eprintln!("episodes: {path}: {e}");

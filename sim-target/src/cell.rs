@@ -85,7 +85,6 @@ pub struct CellState {
     pub peg: Isometry3<f64>,
 }
 
-
 /// Datasheet noise of the FT300 (facts file): force N, torque N·m, one σ per axis.
 const FORCE_NOISE: [f64; 3] = [1.2, 1.2, 0.5];
 const TORQUE_NOISE: [f64; 3] = [0.02, 0.02, 0.12];

@@ -19,14 +19,14 @@ pub const STROKE: f64 = g::STROKE as f64 / MM;
 
 /// How far the requested opening may lead the actual one, m.
 const WINDUP: f64 = 0.002;
-/// Gain from finger position error to finger velocity target, per physics step (the gain is
-/// this over the step, 1/s): 1 asks for the velocity that closes the error in one step, so the
-/// fingers follow their request (which moves at most at the stroke speed) without overshoot, and
-/// a finger blocked by the windup's 1 mm asks for 1 m/s at 1 ms steps, so its motor saturates at
-/// the force limit. (With a gentle gain the motor and the soft contact settle at a fraction of
-/// the limit. At 2 the fingers overshoot every step: closing in free air, they slosh and the
-/// wrist reads up to 10 N; at 4 the scripted expert's wrist read over 15 N in 97 of 100
-/// episodes.)
+/// Gain from finger position error to finger velocity target, per physics step (the gain is this
+/// over the step, 1/s). At 1.5 the velocity target would close the error one and a half times over
+/// in a step: the fingers follow their request (which moves at most at the stroke speed) without
+/// sloshing, and a finger blocked by the windup's 1 mm asks for 1.5 m/s at 1 ms steps, so its motor
+/// saturates at the force limit. Measured at 1 ms steps: at 1 the grip is soft (a carried peg slips
+/// 1.1 mm, against 0.05 mm at 1.5, and one held 1 mm off the hole's axis jams 22 mm deep); at 2 the
+/// fingers overshoot every step, so closing in free air reads up to 10 N at the wrist (0.6 N at
+/// 1.5); at 4 the scripted expert's wrist read over 15 N in 97 of 100 episodes.
 const POSITION_GAIN_PER_STEP: f64 = 1.5;
 /// How rigidly the joint motors track their velocity targets (force-based damping, kg/s inside
 /// the world): far above the fingers' mass per substep, so a blocked finger's motor saturates at

@@ -51,6 +51,24 @@ fn resting_peg_stays_put_and_the_sensor_reads_zero() {
     assert!(worst_force < 0.05, "sensor reads {worst_force} N in free air");
 }
 
+/// The fingers' drive pushes between the palm and the fingers, so moving them in free air loads
+/// the wrist only by their inertia. (A drive that overshot every physics step made the pair slosh
+/// and the wrist read 10 N while closing.)
+#[test]
+fn closing_and_opening_in_free_air_barely_loads_the_wrist() {
+    let mut cell = common::cell();
+    let mut worst_force: f64 = 0.0;
+    for finger_velocity in [1.0, -1.0] {
+        for _ in 0..30 {
+            common::fingers_only(&mut cell, finger_velocity, 1);
+            let s = cell.state();
+            worst_force = worst_force.max(s.wrench.force.iter().map(|f| f.abs()).fold(0.0, f64::max));
+        }
+    }
+    assert!(worst_force < 1.0, "closing and opening in free air, the sensor read {worst_force} N");
+    println!("closing and opening in free air: at most {worst_force:.2} N");
+}
+
 #[test]
 fn sensor_noise_has_the_datasheet_spread() {
     let mut config = sim_target::CellConfig::default();

@@ -12,14 +12,18 @@
 //! episodes: its ticks, end reasons, successes, controller counters and a hash of every
 //! observation must come out the same in the last window as in the first, if resets leave
 //! nothing behind, and the same on every cell. Memory, descriptors and threads must stay within
-//! 5 % of the first window's.
+//! 5 % of the first window's. Memory is counted twice: the resident set the kernel reports, and
+//! the bytes live on the heap (counted by this benchmark's allocator), which tells a leak (live
+//! bytes grow) from the allocator keeping pages it has freed (only the resident set grows).
 //! Wall time per tick is reported beside them, not compared (the machine is shared).
 
+use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::hash_map::DefaultHasher;
 use std::fmt::Write as _;
 use std::hash::Hasher;
 use std::io::Write as _;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
@@ -36,6 +40,42 @@ const WINDOW: u32 = 100;
 const FIRST_SEED: u32 = 70_000;
 /// Allowed drift of memory, descriptors and threads.
 const TOLERANCE: f64 = 0.05;
+
+/// The system allocator, counting the bytes live on the heap.
+struct Counting;
+
+static LIVE_BYTES: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: every call goes to the system allocator unchanged; the counter only observes sizes.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: the caller's layout, passed on.
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            LIVE_BYTES.fetch_add(layout.size(), Ordering::Relaxed);
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `alloc` or `realloc` above with this layout.
+        unsafe { System.dealloc(ptr, layout) };
+        LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        // SAFETY: the caller's block and sizes, passed on.
+        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            LIVE_BYTES.fetch_add(new_size, Ordering::Relaxed);
+            LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
+        }
+        p
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
 
 /// The scripted expert on even seeds, uniform random actions on odd ones.
 struct Alternating {
@@ -115,24 +155,26 @@ struct Row {
     episodes: u32,
     seconds: f64,
     rss_kib: u64,
+    heap_kib: u64,
     fds: usize,
     threads: u64,
     us_per_tick: f64,
     window: Window,
 }
 
-const HEADER: &str = "cell,episodes,seconds,rss_kib,fds,threads,us_per_tick,ticks,successes,full_length,wrench_stops,\
+const HEADER: &str = "cell,episodes,seconds,rss_kib,heap_kib,fds,threads,us_per_tick,ticks,successes,full_length,wrench_stops,\
                       other_ends,actions_missed,qp_fallbacks,output_clamps,bus_stale_ticks,fingerprint";
 
 impl Row {
     fn csv(&self) -> String {
         let w = &self.window;
         format!(
-            "{},{},{:.1},{},{},{},{:.1},{},{},{},{},{},{},{},{},{},{:016x}",
+            "{},{},{:.1},{},{},{},{},{:.1},{},{},{},{},{},{},{},{},{},{:016x}",
             self.cell,
             self.episodes,
             self.seconds,
             self.rss_kib,
+            self.heap_kib,
             self.fds,
             self.threads,
             self.us_per_tick,
@@ -164,6 +206,7 @@ fn verdict(rows: &[Row]) -> (bool, String) {
     let mut all = true;
     let resources = [
         ("resident memory (KiB)", first.rss_kib as f64, last.rss_kib as f64),
+        ("live heap (KiB)", first.heap_kib as f64, last.heap_kib as f64),
         ("open file descriptors", first.fds as f64, last.fds as f64),
         ("threads", first.threads as f64, last.threads as f64),
     ];
@@ -246,6 +289,7 @@ fn soak_cell(
                     episodes: done,
                     seconds: started.elapsed().as_secs_f64(),
                     rss_kib,
+                    heap_kib: (LIVE_BYTES.load(Ordering::Relaxed) / 1024) as u64,
                     fds,
                     threads,
                     us_per_tick: 1e6 * elapsed / finished.ticks.max(1) as f64,

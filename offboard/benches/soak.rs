@@ -13,8 +13,9 @@
 //! observation must come out the same in the last window as in the first, if resets leave
 //! nothing behind, and the same on every cell. Memory, descriptors and threads must stay within
 //! 5 % of the first window's. Memory is counted twice: the resident set the kernel reports, and
-//! the bytes live on the heap (counted by this benchmark's allocator), which tells a leak (live
-//! bytes grow) from the allocator keeping pages it has freed (only the resident set grows).
+//! the bytes live on the heap (counted by this benchmark's allocator, reported but not judged),
+//! which tells a leak (live bytes grow) from the allocator keeping pages it has freed (only the
+//! resident set grows).
 //! Wall time per tick is reported beside them, not compared (the machine is shared).
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -206,7 +207,6 @@ fn verdict(rows: &[Row]) -> (bool, String) {
     let mut all = true;
     let resources = [
         ("resident memory (KiB)", first.rss_kib as f64, last.rss_kib as f64),
-        ("live heap (KiB)", first.heap_kib as f64, last.heap_kib as f64),
         ("open file descriptors", first.fds as f64, last.fds as f64),
         ("threads", first.threads as f64, last.threads as f64),
     ];
@@ -217,6 +217,15 @@ fn verdict(rows: &[Row]) -> (bool, String) {
         let _ =
             writeln!(text, "{name}: {a} -> {b} ({:+.1} %): {}", 100.0 * change, if flat { "flat" } else { "NOT flat" });
     }
+    // A sample catches the other cells part way through recording an episode, which moves the
+    // live heap by a few hundred KiB: its range says more than its ends, and it is not judged.
+    let heap = running.iter().map(|r| r.heap_kib);
+    let (low, high) = (heap.clone().min().unwrap_or(0), heap.max().unwrap_or(0));
+    let _ = writeln!(
+        text,
+        "live heap (KiB): {} -> {}, {low} to {high} over the samples (not judged)",
+        first.heap_kib, last.heap_kib
+    );
     let cells = rows.iter().map(|r| r.cell).max().unwrap_or(0) + 1;
     for cell in 0..cells {
         let mine: Vec<&Row> = rows.iter().filter(|r| r.cell == cell).collect();

@@ -42,7 +42,7 @@ enum Phase {
     PegMoving,
     /// The gripper touches the peg (or the scenery), the tip outside the hole.
     Holding,
-    /// The tip is inside the hole.
+    /// The tip is past the socket's front face: in the hole, for the scripted expert.
     InHole,
 }
 
@@ -75,9 +75,10 @@ impl Phase {
 fn requests(episodes: u32) -> Vec<EpisodeRequest> {
     [OrientationRequest::Right, OrientationRequest::Wrong]
         .into_iter()
-        .flat_map(|orientation| {
+        .enumerate()
+        .flat_map(|(k, orientation)| {
             (0..episodes).map(move |i| EpisodeRequest {
-                episode: i + 1,
+                episode: k as u32 * episodes + i + 1,
                 seed: FIRST_SEED + i,
                 orientation,
                 stop_on_success: true,
@@ -100,8 +101,9 @@ struct Run {
     wall: Duration,
 }
 
-/// Runs the mix on one actor with `cell`; `on_tick` sees the cell after every tick.
-fn run_mix(episodes: u32, cell: &CellConfig, on_tick: impl FnMut(&Cell)) -> Run {
+/// Runs the mix on one actor with `cell`; `on_tick` sees the cell after every tick of an
+/// episode, with the episode's id.
+fn run_mix(episodes: u32, cell: &CellConfig, on_tick: impl FnMut(&Cell, Option<u32>)) -> Run {
     let rig = RigConfig { cell: cell.clone(), ..RigConfig::default() };
     let (mut ticks, mut successes, mut ended) = (0, 0, 0);
     let mut on_tick = on_tick;
@@ -115,7 +117,7 @@ fn run_mix(episodes: u32, cell: &CellConfig, on_tick: impl FnMut(&Cell)) -> Run 
             successes += u32::from(outcome.success.succeeded());
             ended += 1;
         },
-        |cell, _| on_tick(cell),
+        |cell, report| on_tick(cell, report.tag.map(|t| t.episode)),
     )
     .expect("the scripted episodes run");
     Run { ticks, successes, episodes: ended, wall: start.elapsed() }
@@ -124,19 +126,19 @@ fn run_mix(episodes: u32, cell: &CellConfig, on_tick: impl FnMut(&Cell)) -> Run 
 fn phase_table(episodes: u32, cell: &CellConfig) {
     let mut ticks = [0u64; 4];
     let mut wall = [Duration::ZERO; 4];
-    let mut last: Option<(Instant, Phase)> = None;
-    let run = run_mix(episodes, cell, |cell| {
+    let mut last: Option<(Instant, Phase, Option<u32>)> = None;
+    let run = run_mix(episodes, cell, |cell, episode| {
         let now = Instant::now();
-        if let Some((began, phase)) = last {
-            // A gap that spans a reset between episodes belongs to no phase.
-            let spent = now - began;
-            if spent < Duration::from_millis(200) {
-                let i = Phase::ALL.iter().position(|p| *p == phase).expect("a phase of ALL");
-                ticks[i] += 1;
-                wall[i] += spent;
-            }
+        // The time from an episode's last tick to the next one's first holds a reset: no phase's.
+        if let Some((began, phase, previous)) = last
+            && previous.is_some()
+            && previous == episode
+        {
+            let i = Phase::ALL.iter().position(|p| *p == phase).expect("a phase of ALL");
+            ticks[i] += 1;
+            wall[i] += now - began;
         }
-        last = Some((now, Phase::of(cell)));
+        last = Some((now, Phase::of(cell), episode));
     });
     let counted: u64 = ticks.iter().sum();
     println!(
@@ -176,7 +178,7 @@ fn phase_table(episodes: u32, cell: &CellConfig) {
 fn threads_ticks_per_second(threads: usize, episodes: u32, cell: &CellConfig) -> f64 {
     let start = Instant::now();
     let ticks: u64 = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads).map(|_| scope.spawn(|| run_mix(episodes, cell, |_| {}).ticks)).collect();
+        let handles: Vec<_> = (0..threads).map(|_| scope.spawn(|| run_mix(episodes, cell, |_, _| {}).ticks)).collect();
         handles.into_iter().map(|h| h.join().expect("an actor thread")).sum()
     });
     ticks as f64 / start.elapsed().as_secs_f64()
@@ -237,7 +239,7 @@ fn main() {
         },
     };
     if worker {
-        println!("{}", run_mix(episodes, &cell, |_| {}).ticks);
+        println!("{}", run_mix(episodes, &cell, |_, _| {}).ticks);
         return;
     }
     if let Some(path) = config_path {

@@ -26,12 +26,11 @@ use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use offboard::policy::{EpisodeRequest, Policy};
 use offboard::rig::{PolicyFactory, RigConfig, run_episodes};
 use protocol::link::OrientationRequest;
+use sim_target::config::CONTROL_TICK;
 use sim_target::{Cell, CellConfig};
 
 /// Seed of the first episode of each orientation.
 const FIRST_SEED: u32 = 100_000;
-/// A control tick, s.
-const TICK: f64 = 0.05;
 
 /// What the cell was doing when a tick began.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -160,7 +159,7 @@ fn phase_table(episodes: u32, cell: &CellConfig) {
             ticks[i],
             100.0 * ticks[i] as f64 / counted as f64,
             per_tick * 1e3,
-            TICK / per_tick
+            CONTROL_TICK / per_tick
         );
     }
     let wall = run.wall.as_secs_f64();
@@ -170,7 +169,7 @@ fn phase_table(episodes: u32, cell: &CellConfig) {
         run.ticks,
         "",
         wall / run.ticks as f64 * 1e3,
-        run.ticks as f64 * TICK / wall
+        run.ticks as f64 * CONTROL_TICK / wall
     );
 }
 

@@ -35,15 +35,15 @@ pub struct PhysicsConfig {
     /// split into solver substeps (250 µs at 4), and collision detection once per millisecond
     /// is enough at the cell's speeds (the arm moves at most 0.05 mm in a step). It halves the
     /// cost of a tick against 0.5 ms, with every physics test and the scripted expert's success
-    /// unchanged; at 1.25 ms the scripted expert's wrist reads over 15 N at once, and 2 ms loses
-    /// a held peg.
+    /// unchanged; at 1.25 ms the scripted expert inserted none of 8 episodes, and 2 ms loses a
+    /// held peg.
     pub dt: f64,
     /// Physics steps per control tick (50 × 1 ms = 50 ms).
     pub steps_per_tick: u32,
     /// Solver substeps per physics step while the gripper touches something or the peg moves.
     /// 4: in 15 s of carrying and turning, a held peg turns 0.23° in the grasp and slides
-    /// 0.11 mm, against 0.12° and 0.23 mm with 6 at 0.5 ms steps (0.07° with 5, 0.09° with 6;
-    /// the scripted expert inserts every time with each).
+    /// 0.11 mm, against 0.12° and 0.23 mm with 6 at 0.5 ms steps (0.07° with 5 and 0.09° with 6
+    /// at 1 ms), and the scripted expert inserts 100 of 100 with either tip orientation.
     pub solver_iterations: u32,
     /// Solver substeps per physics step while nothing interacts (the arm moving in free air over
     /// a resting peg).

@@ -57,6 +57,9 @@ pub enum Error {
     /// A command-line argument or configuration value is unusable.
     #[error("{0}")]
     Usage(String),
+    /// An environment step cannot be taken.
+    #[error("{0}")]
+    Step(#[from] crate::env::StepError),
 }
 
 impl Error {

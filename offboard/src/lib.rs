@@ -1,8 +1,8 @@
 //! Everything above the controller.
 //!
 //! The cell side: rewards, observation features, the policy interface and the scripted expert,
-//! the wiring of cell, controller and policy (the rig), cells served over TCP (remote),
-//! recordings and flips.
+//! the wiring of cell, controller and policy (the rig), the cell as a step-by-step environment
+//! (env, for Python), cells served over TCP (remote), recordings and flips.
 //!
 //! The training app, with the `learning` feature (on by default): actors driving the cell with
 //! the learned policy, training and evaluation on the [`learner`] crate, plots, and (in
@@ -14,6 +14,7 @@ pub mod actor;
 pub mod checkpoint;
 #[cfg(feature = "learning")]
 pub mod collect;
+pub mod env;
 mod error;
 #[cfg(feature = "learning")]
 pub mod evaluate;

@@ -142,12 +142,26 @@ impl<L: ControllerEnd> LockstepRig<L> {
     /// One control tick: SYNC, the nodes' answers, the observation, the policy's action, the
     /// controller's commands, and the cell's 50 ms of physics.
     pub fn tick(&mut self) -> Result<TickReport, Error> {
-        self.runner.begin_tick(&mut self.bus.endpoint(Side::Controller))?;
-        self.nodes.process(&mut self.bus.endpoint(Side::Robot))?;
-        self.runner.sense(&mut self.bus.endpoint(Side::Controller))?;
+        self.observe()?;
         if self.runner.episode_running() {
             self.runner.wait_for_action(self.action_timeout)?;
         }
+        self.advance()
+    }
+
+    /// A tick's first half: SYNC, the nodes' answers, and the observation sent on the link. A
+    /// driver that holds the learner's end itself (a single-threaded environment) calls this, answers
+    /// the observation, then calls [`advance`](Self::advance).
+    pub fn observe(&mut self) -> Result<(), Error> {
+        self.runner.begin_tick(&mut self.bus.endpoint(Side::Controller))?;
+        self.nodes.process(&mut self.bus.endpoint(Side::Robot))?;
+        self.runner.sense(&mut self.bus.endpoint(Side::Controller))?;
+        Ok(())
+    }
+
+    /// A tick's second half: the action that has arrived (if any), the controller's commands, and
+    /// the cell's 50 ms of physics.
+    pub fn advance(&mut self) -> Result<TickReport, Error> {
         let report = self.runner.finish_tick(&mut self.bus.endpoint(Side::Controller))?;
         self.nodes.process(&mut self.bus.endpoint(Side::Robot))?;
         self.nodes.step_tick();

@@ -21,7 +21,7 @@ impl Policy for Jittery {
 
     fn act(&mut self, obs: &ObservationMsg) -> Option<Action> {
         let mut action = self.expert.act(obs)?;
-        action.linear_velocity[0] += if obs.tag.tick % 2 == 0 { self.size } else { -self.size };
+        action.linear_velocity[0] += if obs.tag.tick.is_multiple_of(2) { self.size } else { -self.size };
         Some(action)
     }
 }

@@ -18,7 +18,7 @@
 //! resident set grows).
 //! Wall time per tick is reported beside them, not compared (the machine is shared).
 
-use std::alloc::{GlobalAlloc, Layout, System};
+use std::alloc::{GlobalAlloc, Layout};
 use std::collections::hash_map::DefaultHasher;
 use std::fmt::Write as _;
 use std::hash::Hasher;
@@ -42,16 +42,16 @@ const FIRST_SEED: u32 = 70_000;
 /// Allowed drift of memory, descriptors and threads.
 const TOLERANCE: f64 = 0.05;
 
-/// The system allocator, counting the bytes live on the heap.
+/// `peg`'s allocator (mimalloc), counting the bytes live on the heap.
 struct Counting;
 
 static LIVE_BYTES: AtomicUsize = AtomicUsize::new(0);
 
-// SAFETY: every call goes to the system allocator unchanged; the counter only observes sizes.
+// SAFETY: every call goes to mimalloc unchanged; the counter only observes sizes.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         // SAFETY: the caller's layout, passed on.
-        let p = unsafe { System.alloc(layout) };
+        let p = unsafe { mimalloc::MiMalloc.alloc(layout) };
         if !p.is_null() {
             LIVE_BYTES.fetch_add(layout.size(), Ordering::Relaxed);
         }
@@ -60,13 +60,13 @@ unsafe impl GlobalAlloc for Counting {
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         // SAFETY: `ptr` came from `alloc` or `realloc` above with this layout.
-        unsafe { System.dealloc(ptr, layout) };
+        unsafe { mimalloc::MiMalloc.dealloc(ptr, layout) };
         LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         // SAFETY: the caller's block and sizes, passed on.
-        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        let p = unsafe { mimalloc::MiMalloc.realloc(ptr, layout, new_size) };
         if !p.is_null() {
             LIVE_BYTES.fetch_add(new_size, Ordering::Relaxed);
             LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
@@ -135,8 +135,9 @@ impl Window {
     }
 }
 
-/// Resident memory (KiB), open descriptors and threads of this process.
-fn process_sample() -> (u64, usize, u64) {
+/// Resident memory (KiB: all, anonymous, file-backed), open descriptors and threads of this
+/// process.
+fn process_sample() -> ([u64; 3], usize, u64) {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
     let field = |name: &str| -> u64 {
         status
@@ -147,7 +148,7 @@ fn process_sample() -> (u64, usize, u64) {
             .unwrap_or(0)
     };
     let fds = std::fs::read_dir("/proc/self/fd").map(|d| d.count()).unwrap_or(0);
-    (field("VmRSS:"), fds, field("Threads:"))
+    ([field("VmRSS:"), field("RssAnon:"), field("RssFile:")], fds, field("Threads:"))
 }
 
 /// One CSV row per window.
@@ -156,6 +157,8 @@ struct Row {
     episodes: u32,
     seconds: f64,
     rss_kib: u64,
+    rss_anon_kib: u64,
+    rss_file_kib: u64,
     heap_kib: u64,
     fds: usize,
     threads: u64,
@@ -163,18 +166,20 @@ struct Row {
     window: Window,
 }
 
-const HEADER: &str = "cell,episodes,seconds,rss_kib,heap_kib,fds,threads,us_per_tick,ticks,successes,full_length,wrench_stops,\
+const HEADER: &str = "cell,episodes,seconds,rss_kib,rss_anon_kib,rss_file_kib,heap_kib,fds,threads,us_per_tick,ticks,successes,full_length,wrench_stops,\
                       other_ends,actions_missed,qp_fallbacks,output_clamps,bus_stale_ticks,fingerprint";
 
 impl Row {
     fn csv(&self) -> String {
         let w = &self.window;
         format!(
-            "{},{},{:.1},{},{},{},{},{:.1},{},{},{},{},{},{},{},{},{},{:016x}",
+            "{},{},{:.1},{},{},{},{},{},{},{:.1},{},{},{},{},{},{},{},{},{},{:016x}",
             self.cell,
             self.episodes,
             self.seconds,
             self.rss_kib,
+            self.rss_anon_kib,
+            self.rss_file_kib,
             self.heap_kib,
             self.fds,
             self.threads,
@@ -290,7 +295,7 @@ fn soak_cell(
             if done.is_multiple_of(window_size) {
                 let mut finished = std::mem::take(&mut window);
                 finished.fingerprint = std::mem::take(&mut window_hash).finish();
-                let (rss_kib, fds, threads) = process_sample();
+                let ([rss_kib, rss_anon_kib, rss_file_kib], fds, threads) = process_sample();
                 let elapsed = window_started.elapsed().as_secs_f64();
                 window_started = Instant::now();
                 let row = Row {
@@ -298,6 +303,8 @@ fn soak_cell(
                     episodes: done,
                     seconds: started.elapsed().as_secs_f64(),
                     rss_kib,
+                    rss_anon_kib,
+                    rss_file_kib,
                     heap_kib: (LIVE_BYTES.load(Ordering::Relaxed) / 1024) as u64,
                     fds,
                     threads,

@@ -8,13 +8,16 @@
 //! [`LearnerSession`](crate::policy::LearnerSession) does from its own thread. So the controller's
 //! safety chain, watchdog and episode length apply exactly as in `peg run`.
 //!
-//! An episode ends for the caller in one of three ways:
+//! An episode ends for the caller in one of four ways:
 //! - **success**: the insert reward has held for [`SUCCESS_TICKS`](crate::rewards::SUCCESS_TICKS)
-//!   ticks; the controller's episode is stopped at the next reset;
-//! - **the controller ended it**: its full length ([`EndReason::Steps`], a truncation), or a stop
-//!   of its own (the wrench limit, the watchdog, a fault). It ends right after the last action,
-//!   without a further observation, so that step repeats the last observation;
-//! - a new [`Env::reset`], which stops the episode running.
+//!   ticks;
+//! - **its full length**: the observation of tick `episode_ticks` (600) is the last, since the
+//!   controller ends the episode there whatever the answer; that step says
+//!   [`EndReason::Steps`] (a truncation), after exactly `episode_ticks` actions;
+//! - **a stop of the controller's own** (the wrench limit, the watchdog, a fault): it ends the
+//!   episode right after the action it could not apply, without a further observation, so that
+//!   step repeats the last observation;
+//! - a new [`Env::reset`], which stops the controller's episode if it still runs.
 
 use protocol::link::{
     ActionMsg, ControllerMsg, EndReason, EpisodeStart, Hello, LearnerMsg, Observation, ObservationMsg,
@@ -49,7 +52,8 @@ pub struct Transition {
     pub rewards: [f64; TASKS],
     /// The insert reward has held long enough: the episode has succeeded.
     pub success: bool,
-    /// The controller ended the episode after this step's action, and why.
+    /// The episode is over without success, and why: [`EndReason::Steps`] at the last tick, or
+    /// the stop the controller made after this step's action.
     pub end: Option<EndReason>,
 }
 
@@ -119,6 +123,8 @@ pub struct Env {
     stack: ObservationStack,
     episode: Episode,
     next_id: u32,
+    /// The tick whose observation is an episode's last (the controller's episode length).
+    last_tick: u32,
 }
 
 impl Env {
@@ -134,6 +140,7 @@ impl Env {
             stack: ObservationStack::default(),
             episode: Episode::None,
             next_id: 1,
+            last_tick: config.controller.episode_ticks,
         };
         let hello = Hello { protocol_version: PROTOCOL_VERSION, config_digest: config.controller.digest() };
         env.learner.send(&LearnerMsg::Hello(hello))?;
@@ -202,7 +209,9 @@ impl Env {
     fn next_event(&mut self, episode: u32) -> Result<Event, Error> {
         while let Some(msg) = self.learner.try_recv()? {
             match msg {
-                ControllerMsg::Observation(obs) if obs.tag.episode == episode => return Ok(Event::Observation(Box::new(obs))),
+                ControllerMsg::Observation(obs) if obs.tag.episode == episode => {
+                    return Ok(Event::Observation(Box::new(obs)));
+                }
                 ControllerMsg::EpisodeEnd(end) if end.tag.episode == episode => return Ok(Event::End(end.reason)),
                 ControllerMsg::Rejected(r) => return Err(Error::Rejected(r)),
                 _ => {}
@@ -226,9 +235,9 @@ impl Env {
             stacked: self.stack.push(features),
             rewards,
             success: success.succeeded(),
-            end: None,
+            end: (obs.tag.tick >= self.last_tick && !success.succeeded()).then_some(EndReason::Steps),
         };
-        self.episode = if transition.success {
+        self.episode = if transition.success || transition.end.is_some() {
             Episode::Ended { still_running: Some(obs.tag) }
         } else {
             Episode::Running { success: *success, last: Box::new(transition.clone()), tag: obs.tag }

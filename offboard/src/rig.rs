@@ -188,26 +188,11 @@ impl<L: ControllerEnd> LockstepRig<L> {
                     if was_running || self.runner.episode_running() {
                         on_tick(self.nodes.cell(), &report);
                     }
-                    if report.output.end.is_some() {
-                        release_freed_memory();
-                    }
                 }
                 Err(Error::Controller(rt_controller::Error::LinkClosed)) => return Ok(()),
                 Err(e) => return Err(e),
             }
         }
-    }
-}
-
-/// Hands the pages of freed heap memory back to the operating system, once an episode has
-/// ended. Every reset builds a new physics world and every episode's record is freed when it has
-/// been read, and glibc keeps the pages its per-thread arenas have freed: over 10,000 episodes the
-/// resident set grew by 7 % while the live heap stayed flat. A trim takes 40–100 µs, a tick about 1 ms.
-fn release_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: malloc_trim only returns free pages of glibc's own arenas; it touches no live block.
-    unsafe {
-        libc::malloc_trim(0);
     }
 }
 

@@ -61,7 +61,8 @@ fn the_environment_sees_exactly_what_a_threaded_learner_sees() {
 
     let mut env = Env::new(&config).unwrap();
     let seen = through_env(&mut env, 4242, u32::MAX);
-    assert_eq!(seen.len(), recorded.steps.len() + 1, "every observation, then the end");
+    assert_eq!(seen.len(), recorded.steps.len(), "every observation");
+    assert_eq!(seen.len() - 1, config.controller.episode_ticks as usize, "one action per tick");
     let frame = FeatureFrame::of_rig(&config);
     let mut stack = ObservationStack::default();
     for (step, transition) in recorded.steps.iter().zip(&seen) {
@@ -71,13 +72,13 @@ fn the_environment_sees_exactly_what_a_threaded_learner_sees() {
         let features = frame.features(&step.observation.observation);
         assert_eq!(transition.features, features);
         assert_eq!(transition.stacked, stack.push(features));
-        assert!(transition.end.is_none());
+        let last = transition.tick == config.controller.episode_ticks;
+        assert_eq!(transition.end, last.then_some(EndReason::Steps), "tick {}", transition.tick);
     }
-    let last = seen.last().unwrap();
-    assert_eq!(last.end, Some(EndReason::Steps));
-    assert!(last.truncated() && !last.terminated());
-    assert_eq!(last.observation, recorded.steps.last().unwrap().observation.observation, "repeated at the end");
+    assert!(seen.last().unwrap().truncated() && !seen.last().unwrap().terminated());
     assert!(matches!(env.step(&[0.0; ACTION_WIDTH]), Err(Error::Step(StepError::Ended))));
+    // The controller's episode, still waiting on its last observation, is stopped by the reset.
+    assert_eq!(env.reset(4243, OrientationRequest::Random).unwrap().tick, 0);
 }
 
 #[test]
@@ -137,4 +138,24 @@ fn the_scripted_expert_through_the_environment_succeeds_and_the_episode_terminat
     assert!(matches!(env.step(&[0.0; ACTION_WIDTH]), Err(Error::Step(StepError::Ended))));
     // The controller's episode is stopped at the next reset, which starts cleanly.
     assert_eq!(env.reset(12, OrientationRequest::Wrong).unwrap().tick, 0);
+}
+
+#[test]
+fn a_stop_of_the_controllers_own_terminates_and_repeats_the_last_observation() {
+    let config = RigConfig::default();
+    let mut env = Env::new(&config).unwrap();
+    let mut previous = env.reset(21, OrientationRequest::Random).unwrap();
+    // Straight down at full speed, into the basket floor.
+    let down = [0.0, 0.0, -1.0, 0.0, 0.0];
+    let last = loop {
+        let next = env.step(&down).unwrap();
+        if next.end.is_some() {
+            break next;
+        }
+        previous = next;
+    };
+    assert_eq!(last.end, Some(EndReason::WrenchLimit), "at tick {}", last.tick);
+    assert!(last.terminated() && !last.truncated());
+    assert_eq!((last.tick, last.observation), (previous.tick, previous.observation));
+    assert!(last.tick < config.controller.episode_ticks);
 }

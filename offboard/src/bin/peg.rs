@@ -20,6 +20,12 @@ use offboard::report::{self, EpisodeRecord, Summary};
 use offboard::rig::{Clock, LinkKind, PolicyFactory, RigConfig, run_episodes};
 use offboard::secure_link::LinkKey;
 
+/// mimalloc, not glibc's malloc: with a thread per cell, learner and reporter, glibc's per-thread
+/// arenas fragmented under the cell's per-episode churn, and the soak benchmark (which runs on
+/// this allocator too) saw resident memory creep up with the live heap flat.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(name = "peg", version, about = "The under-actuated peg-insertion cell: run, record, replay")]
 struct Cli {

@@ -126,7 +126,9 @@ fn main() {
         let (rig_ticks, rig_seconds) = through_rig(&config, episodes);
         let (env_ticks, env_seconds) = through_env(&config, episodes);
         if rig_ticks != env_ticks {
-            eprintln!("env bench: the rig ran {rig_ticks} ticks and the environment {env_ticks}: not the same episodes");
+            eprintln!(
+                "env bench: the rig ran {rig_ticks} ticks and the environment {env_ticks}: not the same episodes"
+            );
             std::process::exit(1);
         }
         let (rig, env) = (rig_ticks as f64 / rig_seconds, env_ticks as f64 / env_seconds);

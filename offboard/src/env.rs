@@ -168,6 +168,16 @@ impl Env {
         self.stack.reset();
         self.episode =
             Episode::Running { success: SuccessTracker::default(), last: Box::new(Transition::empty()), tag };
+        let first = self.first_observation(tag);
+        if first.is_err() {
+            // Refused or stuck: no episode runs, and the next reset starts afresh.
+            self.episode = Episode::None;
+        }
+        first
+    }
+
+    /// Ticks until the controller has reset the cell and sent the episode's first observation.
+    fn first_observation(&mut self, tag: Tag) -> Result<Transition, Error> {
         for _ in 0..STUCK_TICKS {
             self.rig.observe()?;
             if let Event::Observation(obs) = self.next_event(tag.episode)? {
@@ -175,7 +185,6 @@ impl Env {
             }
             self.rig.advance()?;
         }
-        self.episode = Episode::None;
         Err(Error::Link(format!("the cell did not start episode {} in {STUCK_TICKS} ticks", tag.episode)))
     }
 

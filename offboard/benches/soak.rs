@@ -12,9 +12,10 @@
 //! episodes: its ticks, end reasons, successes, controller counters and a hash of every
 //! observation must come out the same in the last window as in the first, if resets leave
 //! nothing behind, and the same on every cell. Memory, descriptors and threads must stay within
-//! 5 % of the first window's. Memory is counted twice: the resident set the kernel reports, and
-//! the bytes live on the heap (counted by this benchmark's allocator, reported but not judged),
-//! which tells a leak (live bytes grow) from the allocator keeping pages it has freed (only the
+//! 5 % of the first window's. Memory is counted twice: the resident set the kernel reports (and
+//! its anonymous and file-backed parts), and the bytes live on the heap (counted by this
+//! benchmark's allocator, which wraps mimalloc as `peg` does; reported but not judged), which
+//! tells a leak (live bytes grow) from the allocator keeping pages it has freed (only the
 //! resident set grows).
 //! Wall time per tick is reported beside them, not compared (the machine is shared).
 

@@ -19,6 +19,7 @@ use crate::policy::{EpisodeRequest, Policy};
 use crate::report::{self, EpisodeRecord, Summary, write_atomic};
 use crate::rewards::Task;
 use crate::rig::{PolicyFactory, RigConfig, run_episodes};
+use crate::viewer::RerunWriter;
 
 /// What to evaluate, and how.
 #[derive(Debug, Clone)]
@@ -35,6 +36,8 @@ pub struct EvalConfig {
     pub out: PathBuf,
     /// The cell, controller and link.
     pub rig: RigConfig,
+    /// Also record every episode for the Rerun viewer into this file.
+    pub rerun: Option<PathBuf>,
 }
 
 /// The flips of one episode.
@@ -68,7 +71,8 @@ pub struct Evaluation {
     pub flips: FlipReport,
 }
 
-/// Runs the evaluation, calling `on_episode` after each episode, and writes its files.
+/// Runs the evaluation, calling `on_episode` after each episode, and writes its files (and the
+/// Rerun recording, when asked for).
 pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) + Send) -> Result<Evaluation, Error> {
     if config.episodes == 0 {
         return Err(Error::Usage("--episodes must be at least 1".into()));
@@ -95,6 +99,8 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
             record: true,
         })
         .collect();
+    let mut rerun = config.rerun.as_deref().map(|path| RerunWriter::create(path, &config.rig.cell)).transpose()?;
+    let mut rerun_sink = rerun.as_mut();
     let found = Mutex::new((Vec::new(), Vec::new()));
     let started = Instant::now();
     run_episodes(
@@ -104,6 +110,9 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
         |outcome| {
             let record = EpisodeRecord::of(outcome);
             on_episode(&record);
+            if let Some(writer) = rerun_sink.as_mut() {
+                writer.add(outcome);
+            }
             if let Ok(mut f) = found.lock() {
                 f.0.push(record);
                 f.1.push(EpisodeFlips { episode: outcome.request.episode, flips: flips(&outcome.steps) });
@@ -116,6 +125,7 @@ pub fn evaluate(config: &EvalConfig, mut on_episode: impl FnMut(&EpisodeRecord) 
     let count = |kind: FlipKind| episodes.iter().flat_map(|e| &e.flips).filter(|f| f.kind == kind).count();
     let flips = FlipReport { drops: count(FlipKind::Drop), pokes: count(FlipKind::Poke), episodes };
     write(&config.out, &records, &summary, &flips)?;
+    rerun.map(RerunWriter::finish).transpose()?;
     Ok(Evaluation { records, summary, flips })
 }
 

@@ -36,5 +36,7 @@ pub mod secure_link;
 pub mod train;
 #[cfg(feature = "learning")]
 pub mod updates;
+#[cfg(feature = "learning")]
+pub mod viewer;
 
 pub use error::Error;

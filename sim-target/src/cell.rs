@@ -12,6 +12,7 @@ use crate::arm::{ArmModel, JOINTS, JointDrives};
 use crate::config::{CellConfig, SENSOR_PERIOD};
 use crate::geometry;
 use crate::gripper::{GripperCommand, GripperDrive, GripperReading};
+use crate::scene::Part;
 use crate::world::{self, Bodies, MM, Shapes, to_si_pose, to_sim_pose};
 
 /// How to reset the cell.
@@ -345,6 +346,26 @@ impl Cell {
     /// World poses of every arm link (for drawing).
     pub fn link_poses(&self) -> &[Isometry3<f64>] {
         &self.link_poses
+    }
+
+    /// The physics world and its bodies, for the viewers' meshes ([`crate::scene`]).
+    pub(crate) fn physics(&self) -> (&PhysicsWorld, &Bodies) {
+        (&self.world, &self.bodies)
+    }
+
+    /// World pose of one moving part's body as simulated (the scenery's is the identity).
+    pub fn part_pose(&self, part: Part) -> Isometry3<f64> {
+        let body = match part {
+            Part::Scenery(_) => return Isometry3::identity(),
+            Part::Link(i) => match self.bodies.links.iter().find(|(link, _)| *link == i) {
+                Some(&(_, body)) => body,
+                None => return self.link_poses.get(i).copied().unwrap_or_else(Isometry3::identity),
+            },
+            Part::Palm => self.bodies.palm,
+            Part::Finger(k) => self.bodies.fingers[k.min(1)],
+            Part::Peg => self.bodies.peg,
+        };
+        to_si_pose(self.world.bodies[body].position())
     }
 
     /// The fingers' pad centres, world frame (for drawing).

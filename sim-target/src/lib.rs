@@ -6,6 +6,7 @@
 //! - [`cell`]: reset, commands, stepping, state;
 //! - [`nodes`]: the same cell as the robot bus's CAN nodes;
 //! - [`truth`]: ground truth (tip, hole, roll, depth);
+//! - [`scene`]: the parts' meshes and poses, for viewers;
 //! - [`arm`], [`gripper`], [`geometry`]: the parts;
 //! - [`config`]: every tunable.
 
@@ -16,6 +17,7 @@ mod error;
 pub mod geometry;
 pub mod gripper;
 pub mod nodes;
+pub mod scene;
 pub mod truth;
 mod world;
 

@@ -10,6 +10,7 @@ use rapier3d::prelude::*;
 use crate::arm::{ArmModel, Primitive};
 use crate::config::CellConfig;
 use crate::geometry;
+use crate::scene::Scenery;
 
 /// Millimetres per metre.
 pub(crate) const MM: f64 = 1000.0;
@@ -160,21 +161,25 @@ pub(crate) fn build(
     w.integration_parameters = integration_parameters(config);
     let layout = &config.layout;
 
-    // Table (top at z = 0), basket floor and slopes, socket.
+    // Table (top at z = 0), basket floor and slopes, socket; each tagged with its part for viewers.
     let scenery = w.insert_body(RigidBodyBuilder::fixed());
-    let fixed = |b: ColliderBuilder| b.collision_groups(groups::SCENERY).friction(0.6);
+    let fixed =
+        |b: ColliderBuilder, part: Scenery| b.collision_groups(groups::SCENERY).friction(0.6).user_data(part as u128);
     w.insert_collider(
-        fixed(ColliderBuilder::cuboid(1500.0, 1500.0, 50.0).translation(Vector::new(0.0, 0.0, -50.0))),
+        fixed(ColliderBuilder::cuboid(1500.0, 1500.0, 50.0).translation(Vector::new(0.0, 0.0, -50.0)), Scenery::Table),
         Some(scenery),
     );
     let floor = to_sim(&Vector3::from(layout.basket_floor));
     let half = (layout.basket_half_size * MM) as f32;
     w.insert_collider(
-        fixed(ColliderBuilder::cuboid(half, half, floor.z / 2.0).translation(Vector::new(
-            floor.x,
-            floor.y,
-            floor.z / 2.0,
-        ))),
+        fixed(
+            ColliderBuilder::cuboid(half, half, floor.z / 2.0).translation(Vector::new(
+                floor.x,
+                floor.y,
+                floor.z / 2.0,
+            )),
+            Scenery::Basket,
+        ),
         Some(scenery),
     );
     let rise = (layout.slope_height * MM) as f32;
@@ -190,13 +195,19 @@ pub(crate) fn build(
         let centre = floor + out * half + along * slope_half_len - normal * (thickness / 2.0);
         let rotation = tilt * Rotation::from_rotation_z(yaw);
         w.insert_collider(
-            fixed(ColliderBuilder::cuboid(slope_half_len, half + rise + thickness, thickness / 2.0))
-                .position(Pose::from_parts(centre, rotation)),
+            fixed(
+                ColliderBuilder::cuboid(slope_half_len, half + rise + thickness, thickness / 2.0)
+                    .position(Pose::from_parts(centre, rotation)),
+                Scenery::Basket,
+            ),
             Some(scenery),
         );
     }
     let hole = to_sim(&Vector3::from(layout.hole_entrance));
-    w.insert_collider(fixed(ColliderBuilder::new(shapes.socket.clone()).translation(hole)), Some(scenery));
+    w.insert_collider(
+        fixed(ColliderBuilder::new(shapes.socket.clone()).translation(hole), Scenery::Socket),
+        Some(scenery),
+    );
 
     // Arm links: one kinematic body per moving link (and the base), carrying its fixed children
     // up to the sensor; the gripper past the sensor is built below.

@@ -19,6 +19,7 @@ use offboard::remote::CellAddress;
 use offboard::report::{self, EpisodeRecord, Summary};
 use offboard::rig::{Clock, LinkKind, PolicyFactory, RigConfig, run_episodes};
 use offboard::secure_link::LinkKey;
+use offboard::viewer::RerunWriter;
 
 /// mimalloc, not glibc's malloc: with a thread per cell, learner and reporter, glibc's per-thread
 /// arenas fragmented under the cell's per-episode churn, and the soak benchmark (which runs on
@@ -192,6 +193,9 @@ struct RunArgs {
     /// Ticks between frames.
     #[arg(long, default_value_t = 10)]
     frame_every: u32,
+    /// Record every episode in 3-D for the Rerun viewer, into this `.rrd` file.
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<PathBuf>,
     /// Run every episode to its full length instead of stopping at success.
     #[arg(long)]
     full_episodes: bool,
@@ -322,6 +326,9 @@ struct EvalArgs {
     /// Output directory for episodes.jsonl, summary.json and flips.json.
     #[arg(long, default_value = "runs/eval")]
     out: PathBuf,
+    /// Also record every episode in 3-D for the Rerun viewer, into this `.rrd` file.
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -377,7 +384,7 @@ fn run(args: RunArgs) -> Result<(), Error> {
             seed: args.episode.seed.wrapping_add(i),
             orientation: args.episode.orientation.into(),
             stop_on_success: !args.full_episodes,
-            record: args.record,
+            record: args.record || args.rerun.is_some(),
         })
         .collect();
     let geometry = ExpertGeometry::of_cell(&config.cell);
@@ -396,6 +403,8 @@ fn run(args: RunArgs) -> Result<(), Error> {
     let recordings = args.out.join("recordings");
     let mut frames = args.frames.as_ref().map(|dir| offboard::frames::FrameWriter::new(dir.clone(), args.frame_every));
     let record_dir = args.record.then_some(recordings.clone());
+    let mut rerun = args.rerun.as_deref().map(|path| RerunWriter::create(path, &config.cell)).transpose()?;
+    let mut rerun_sink = rerun.as_mut();
     let sink = records.clone();
     let progress = bar.clone();
     let rig_config = config.clone();
@@ -406,6 +415,9 @@ fn run(args: RunArgs) -> Result<(), Error> {
         move |outcome| {
             let record = EpisodeRecord::of(outcome);
             progress.println(record.line());
+            if let Some(writer) = rerun_sink.as_mut() {
+                writer.add(outcome);
+            }
             if let Some(dir) = &record_dir
                 && let Err(e) = offboard::recording::save(dir, &rig_config, outcome)
             {
@@ -427,6 +439,11 @@ fn run(args: RunArgs) -> Result<(), Error> {
     let records = records.lock().unwrap_or_else(|e| e.into_inner()).clone();
     let summary = Summary::of(&records, started.elapsed().as_secs_f64());
     report::write(&args.out, &records, &summary)?;
+    if let Some(writer) = rerun {
+        let path = writer.path().to_owned();
+        writer.finish()?;
+        println!("wrote {}", path.display());
+    }
     println!("{}", summary.table());
     if let Some(t) = timing {
         println!(
@@ -581,6 +598,7 @@ fn eval(args: EvalArgs) -> Result<(), Error> {
         seed: args.episode.seed,
         out: args.out,
         rig: args.episode.rig()?,
+        rerun: args.rerun,
     };
     let bar = ProgressBar::new(u64::from(args.episodes));
     let progress = bar.clone();
@@ -594,5 +612,8 @@ fn eval(args: EvalArgs) -> Result<(), Error> {
         "  flips by drop             {:>10}\n  flips by poke             {:>10}",
         evaluation.flips.drops, evaluation.flips.pokes
     );
+    if let Some(path) = &config.rerun {
+        println!("wrote {}", path.display());
+    }
     Ok(())
 }

@@ -1,8 +1,9 @@
 //! The paper's training figures from a run's `metrics.csv`: each task's episode return as a
 //! moving mean over 50 episodes (`rewards.png`), and how often the scheduler chose each intention,
 //! over the same window (`intentions.png`); and from its `updates.csv` (when it has rows) the
-//! learner's own figures in `updates.png`: the critic's loss, the temperatures, every M-step KL
-//! as a fraction of its bound, and the KL multipliers.
+//! learner's own figures in `updates.png`: the critic's loss and mean Retrace target, the
+//! temperatures, every M-step KL as a fraction of its bound, the KL multipliers, and the policy's
+//! standard deviations.
 //!
 //! Text is drawn with DejaVu Sans from the system (Debian's fonts-dejavu-core), through plotters'
 //! pure-Rust glyph rasteriser.
@@ -175,22 +176,25 @@ fn plot_updates(run: &Path) -> Result<Option<PathBuf>, Error> {
         }
     }
     let loss = vec![("critic", against(column("critic_loss").unwrap_or_default()))];
+    let target = vec![("mean", against(column("mean_target").unwrap_or_default()))];
     let panels = [
         ("Critic loss", "mean squared TD error", loss),
+        ("Retrace targets", "mean over the batch and tasks", target),
         ("Temperatures", "η per task", named("temperature_")),
         ("M-step KLs", "KL / its bound", kls),
         ("KL multipliers", "α per constraint", named("alpha_")),
+        ("Policy standard deviations", "σ per action dimension", named("policy_std_")),
     ];
     let path = run.join("updates.png");
     draw_panels(&path, &panels)?;
     Ok(Some(path))
 }
 
-/// Charts against the update, two by two, into one PNG.
+/// Charts against the update, three rows of two, into one PNG.
 fn draw_panels(path: &Path, panels: &[(&str, &str, Vec<Series>)]) -> Result<(), Error> {
-    let root = BitMapBackend::new(path, (1600, 1000)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1600, 1500)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    for (area, (title, y_label, series)) in root.split_evenly((2, 2)).iter().zip(panels) {
+    for (area, (title, y_label, series)) in root.split_evenly((3, 2)).iter().zip(panels) {
         chart(area, title, "update", y_label, series)?;
     }
     root.present().map_err(plot_error)

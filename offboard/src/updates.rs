@@ -4,7 +4,7 @@
 //!
 //! Columns: `update, critic_loss, mean_target, log_likelihood`, then per task
 //! `temperature_T, kl_e_step_T, kl_categorical_T, alpha_categorical_T`, then per action dimension
-//! `kl_mean_D, alpha_mean_D, kl_std_D, alpha_std_D`, then the bounds `epsilon, epsilon_categorical,
+//! `kl_mean_D, alpha_mean_D, kl_std_D, alpha_std_D, policy_std_D`, then the bounds `epsilon, epsilon_categorical,
 //! epsilon_mean, epsilon_std`.
 
 use std::fs::{File, OpenOptions};
@@ -31,7 +31,7 @@ pub fn header(task_names: &[&str], action_dims: usize) -> String {
         }
     }
     for d in 0..action_dims {
-        for what in ["kl_mean", "alpha_mean", "kl_std", "alpha_std"] {
+        for what in ["kl_mean", "alpha_mean", "kl_std", "alpha_std", "policy_std"] {
             columns.push(format!("{what}_{d}"));
         }
     }
@@ -46,7 +46,7 @@ pub fn row(m: &UpdateMetrics, config: &LearnerConfig) -> String {
         values.extend([m.temperature[t], m.kl_e_step[t], m.kl_categorical[t], m.alpha_categorical[t]]);
     }
     for d in 0..m.kl_mean.len() {
-        values.extend([m.kl_mean[d], m.alpha_mean[d], m.kl_std[d], m.alpha_std[d]]);
+        values.extend([m.kl_mean[d], m.alpha_mean[d], m.kl_std[d], m.alpha_std[d], m.policy_std[d]]);
     }
     values.extend([config.epsilon, config.epsilon_categorical, config.epsilon_mean, config.epsilon_std]);
     let fields: Vec<String> = values.iter().map(|v| format!("{v:.6e}")).collect();
@@ -128,6 +128,7 @@ pub(crate) fn example(updates: u64) -> UpdateMetrics {
         alpha_categorical: vec![10.0, 11.0],
         alpha_mean: vec![9.0],
         alpha_std: vec![1000.0],
+        policy_std: vec![0.5],
     }
 }
 

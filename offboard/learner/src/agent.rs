@@ -76,6 +76,9 @@ pub struct UpdateMetrics {
     pub alpha_mean: Vec<f64>,
     /// The standard deviations' KL multipliers per action dimension, after their step.
     pub alpha_std: Vec<f64>,
+    /// The target policy's standard deviation per action dimension, averaged over the batch's
+    /// states and the components: how much the policy still explores.
+    pub policy_std: Vec<f64>,
 }
 
 /// The M-step's dual variables.
@@ -241,6 +244,7 @@ impl<B: TrainBackend> Agent<B> {
         let q_taken = self.target_critic.forward(step_states.clone(), actions.clone());
         let target_at_steps = target.select(step_rows.clone());
         let log_pi_taken = mixture::log_prob_per_task(&target_at_steps, actions.clone());
+        let policy_std = to_f64(target_at_steps.stds.clone().mean_dim(0).mean_dim(1).reshape([act]));
 
         // 2. E-step per task, at the steps' own states.
         let e = estep::e_step_and_update(q_samples.clone().select(2, step_rows.clone()), &mut self.duals.temperature);
@@ -294,6 +298,7 @@ impl<B: TrainBackend> Agent<B> {
             alpha_categorical: values(&self.duals.categorical),
             alpha_mean: values(&self.duals.mean),
             alpha_std: values(&self.duals.std),
+            policy_std,
         }
     }
 

@@ -130,6 +130,18 @@ impl LearnerConfig {
         if !bounds.iter().all(|b| b.is_finite() && *b > 0.0) || !(0.0..=1.0).contains(&self.discount) {
             return Err(Error::Config("bounds and learning rates must be positive, the discount in [0, 1]".into()));
         }
+        let initial = [
+            self.initial_temperature,
+            self.initial_alpha_mean,
+            self.initial_alpha_std,
+            self.initial_alpha_categorical,
+            self.dual_learning_rate,
+        ];
+        if !initial.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(Error::Config(
+                "the starting temperature and multipliers, and the dual learning rate, must be positive".into(),
+            ));
+        }
         Ok(())
     }
 }
@@ -141,4 +153,28 @@ pub struct Dims {
     pub observation: usize,
     /// Action dimensions (each in [−1, 1]).
     pub action: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DIMS: Dims = Dims { observation: 62, action: 5 };
+
+    #[test]
+    fn the_defaults_validate_and_a_bad_bound_or_multiplier_is_refused() {
+        assert!(LearnerConfig::sacx(7).validate(DIMS).is_ok());
+        assert!(LearnerConfig::mpo().validate(DIMS).is_ok());
+        let bad = [
+            LearnerConfig { epsilon_std: 0.0, ..LearnerConfig::sacx(7) },
+            LearnerConfig { epsilon_std: f64::NAN, ..LearnerConfig::sacx(7) },
+            LearnerConfig { initial_alpha_std: 0.0, ..LearnerConfig::sacx(7) },
+            LearnerConfig { initial_alpha_std: f64::INFINITY, ..LearnerConfig::sacx(7) },
+            LearnerConfig { initial_temperature: -1.0, ..LearnerConfig::sacx(7) },
+            LearnerConfig { tasks: 0, ..LearnerConfig::sacx(7) },
+        ];
+        for config in bad {
+            assert!(matches!(config.validate(DIMS), Err(Error::Config(_))), "{config:?}");
+        }
+    }
 }

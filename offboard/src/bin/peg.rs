@@ -277,6 +277,14 @@ struct TrainArgs {
     /// started with.
     #[arg(long)]
     target_period: Option<u64>,
+    /// Bound on the standard deviations' KL per action dimension and update, ε_Σ (default: the
+    /// paper's 1e-5). A resumed run keeps the bound it was started with.
+    #[arg(long)]
+    epsilon_std: Option<f64>,
+    /// Starting multiplier on the standard deviations' KL (default: 1000, as in MPO's reference
+    /// implementation). A resumed run keeps its multipliers.
+    #[arg(long)]
+    initial_alpha_std: Option<f64>,
 }
 
 #[derive(Args)]
@@ -509,6 +517,12 @@ fn train(args: TrainArgs) -> Result<(), Error> {
             return Err(Error::Usage("--target-period must be at least 1".into()));
         }
         config.learner.target_period = n;
+    }
+    if let Some(bound) = args.epsilon_std {
+        config.learner.epsilon_std = bound;
+    }
+    if let Some(alpha) = args.initial_alpha_std {
+        config.learner.initial_alpha_std = alpha;
     }
     let bar = ProgressBar::new(u64::from(args.episodes));
     bar.set_style(

@@ -62,19 +62,38 @@ pub enum Algorithm {
 /// Updates between target-network updates in `peg train`. The paper's 500 (SAC-X + RHPO) and
 /// 200 (MPO) are for a learner that ran far more updates than one machine does in hours: the
 /// M-step's KLs are measured against the target, so the policy moves about one trust region
-/// per target period, and value propagates a few ticks per period. At 100, a run of 20,000
-/// updates has 200 target periods. A deviation from the paper, made for the update budget.
-pub const TARGET_PERIOD: u64 = 100;
+/// per target period, and value propagates a few ticks per period. At 25, a run of 20,000
+/// updates has 800 target periods. A deviation from the paper, made for the update budget
+/// (`docs/learning/`: in 4,000 updates from reloaded data the policy's standard deviations fell
+/// from 0.50 to 0.32 with 25, and to 0.47 with 100).
+pub const TARGET_PERIOD: u64 = 25;
+
+/// Bound on the standard deviations' KL per action dimension, ε_Σ, in `peg train`: the paper's is
+/// 1e-5. With a target period of 25 the M-step moved the standard deviations with KLs of up to
+/// 1e-4 an update, and the paper's bound would hold them back again. A deviation from the paper,
+/// made with [`TARGET_PERIOD`].
+pub const EPSILON_STD: f64 = 5e-4;
+
+/// Starting multiplier on the standard deviations' KL in `peg train`: MPO's reference
+/// implementation starts at 1,000, near where the multiplier settles for ε_Σ = 1e-5. Adam
+/// moves it about 0.01 an update, so it starts near where it settles for [`EPSILON_STD`].
+pub const INITIAL_ALPHA_STD: f64 = 100.0;
 
 impl Algorithm {
     /// The learner's default configuration for this algorithm: the paper's, except for the
-    /// target period ([`TARGET_PERIOD`]).
+    /// target period and the standard deviations' bound and multiplier ([`TARGET_PERIOD`],
+    /// [`EPSILON_STD`], [`INITIAL_ALPHA_STD`]).
     pub fn learner(self) -> LearnerConfig {
         let paper = match self {
             Self::SacxRhpo => LearnerConfig::sacx(TASKS),
             Self::Mpo => LearnerConfig::mpo(),
         };
-        LearnerConfig { target_period: TARGET_PERIOD, ..paper }
+        LearnerConfig {
+            target_period: TARGET_PERIOD,
+            epsilon_std: EPSILON_STD,
+            initial_alpha_std: INITIAL_ALPHA_STD,
+            ..paper
+        }
     }
 
     /// The main task's index among the learner's tasks.

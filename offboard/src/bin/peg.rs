@@ -272,17 +272,17 @@ struct TrainArgs {
     /// Replay segments per batch (default: the learner's, 128 of 4 steps).
     #[arg(long)]
     batch_segments: Option<usize>,
-    /// Learner updates between target-network updates (default 100, for both algorithms; the
+    /// Learner updates between target-network updates (default 25, for both algorithms; the
     /// paper's are 500 for SAC-X + RHPO and 200 for MPO). A resumed run keeps the period it was
     /// started with.
     #[arg(long)]
     target_period: Option<u64>,
-    /// Bound on the standard deviations' KL per action dimension and update, ε_Σ (default: the
-    /// paper's 1e-5). A resumed run keeps the bound it was started with.
+    /// Bound on the standard deviations' KL per action dimension and update, ε_Σ (default 5e-4;
+    /// the paper's is 1e-5). A resumed run keeps the bound it was started with.
     #[arg(long)]
     epsilon_std: Option<f64>,
-    /// Starting multiplier on the standard deviations' KL (default: 1000, as in MPO's reference
-    /// implementation). A resumed run keeps its multipliers.
+    /// Starting multiplier on the standard deviations' KL (default 100; MPO's reference
+    /// implementation starts at 1,000). A resumed run keeps its multipliers.
     #[arg(long)]
     initial_alpha_std: Option<f64>,
 }

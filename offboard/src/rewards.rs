@@ -120,6 +120,9 @@ pub const FINGER_EPSILON: f64 = 5e-9;
 /// ε of push.
 pub const PUSH_EPSILON: f64 = 0.1;
 
+/// The range every task's reward lies in, and so the shaped reward, their mean.
+pub const REWARD_RANGE: [f64; 2] = [0.0, 1.0];
+
 /// The paper's tolerance reward: 1 within tolerance, else 1 − tanh²(‖Δ/tol‖·ε).
 pub fn tolerance_reward(scaled_distance: f64, epsilon: f64) -> f64 {
     if scaled_distance <= 1.0 { 1.0 } else { 1.0 - (scaled_distance * epsilon).tanh().powi(2) }

@@ -45,7 +45,7 @@ use crate::flips::{FlipKind, flips};
 use crate::policy::{EpisodeOutcome, EpisodeRequest, Policy, Step};
 use crate::remote::{CellAddress, RemoteCell};
 use crate::report::write_atomic;
-use crate::rewards::{TASKS, Task};
+use crate::rewards::{REWARD_RANGE, TASKS, Task};
 use crate::rig::{PolicyFactory, RigConfig, run_episodes};
 use crate::secure_link::LinkKey;
 use crate::updates::{self, UpdatesCsv};
@@ -82,7 +82,8 @@ pub const INITIAL_ALPHA_STD: f64 = 100.0;
 impl Algorithm {
     /// The learner's default configuration for this algorithm: the paper's, except for the
     /// target period and the standard deviations' bound and multiplier ([`TARGET_PERIOD`],
-    /// [`EPSILON_STD`], [`INITIAL_ALPHA_STD`]).
+    /// [`EPSILON_STD`], [`INITIAL_ALPHA_STD`]), and with the critic's targets clipped to the
+    /// returns the cell's rewards allow ([`REWARD_RANGE`]).
     pub fn learner(self) -> LearnerConfig {
         let paper = match self {
             Self::SacxRhpo => LearnerConfig::sacx(TASKS),
@@ -92,6 +93,7 @@ impl Algorithm {
             target_period: TARGET_PERIOD,
             epsilon_std: EPSILON_STD,
             initial_alpha_std: INITIAL_ALPHA_STD,
+            reward_range: Some(REWARD_RANGE),
             ..paper
         }
     }

@@ -116,3 +116,37 @@ fn success_is_twenty_consecutive_inserted_ticks() {
     }
     assert_eq!(s.succeeded_at, Some(39));
 }
+
+/// The `i`th point of the van der Corput sequence in base `base`, in [0, 1): spread evenly,
+/// with no random-number dependency.
+fn radical_inverse(mut i: u64, base: u64) -> f64 {
+    let (mut value, mut scale) = (0.0, 1.0 / base as f64);
+    while i > 0 {
+        value += (i % base) as f64 * scale;
+        i /= base;
+        scale /= base as f64;
+    }
+    value
+}
+
+#[test]
+fn every_reward_and_the_shaped_one_lie_in_the_reward_range() {
+    use offboard::rewards::REWARD_RANGE;
+    let g = geometry();
+    let [lowest, highest] = REWARD_RANGE;
+    let within = |r: f64| (lowest..=highest).contains(&r);
+    // Ten coordinates of a Halton sequence: the pinch and the peg anywhere in a 2 m box around
+    // the cell, the peg's axis any way, the fingers past both ends of their travel.
+    const BASES: [u64; 10] = [2, 3, 5, 7, 11, 13, 17, 19, 23, 29];
+    for i in 1..20_000u64 {
+        let u = BASES.map(|b| radical_inverse(i, b));
+        let span = |x: f64| 2.0 * x - 1.0;
+        let pinch = [span(u[0]), span(u[1]), span(u[2])];
+        let centre = [span(u[3]), span(u[4]), span(u[5])];
+        let axis = Vector3::new(span(u[6]), span(u[7]), span(u[8]));
+        let finger = (2.0 * u[9] - 0.5) as f32;
+        let o = obs(pinch, peg(centre, axis), finger, i % 2 == 0);
+        let r = rewards(&o, &g);
+        assert!(r.iter().all(|&x| within(x)) && within(shaped(&r)), "{r:?} at {o:?}");
+    }
+}

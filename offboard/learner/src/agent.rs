@@ -324,7 +324,8 @@ impl<B: TrainBackend> Agent<B> {
 
     /// The critic's Retrace targets, `[steps, tasks]`, from the target critic's values at the
     /// samples (`[tasks, N, rows]`) and at the actions taken (`[steps, tasks]`), and the target
-    /// policy's log-density of those actions (`[tasks, steps]`).
+    /// policy's log-density of those actions (`[tasks, steps]`); clipped to the possible returns
+    /// when the rewards' range is known.
     fn retrace_targets(
         &self,
         batch: &SegmentBatch,
@@ -347,7 +348,11 @@ impl<B: TrainBackend> Agent<B> {
             values: q_samples.mean_dim(1).reshape([tasks, segments, length + 1]),
             traces: by_segment(traces, length),
         });
-        targets.reshape([tasks, steps]).swap_dims(0, 1)
+        let targets = targets.reshape([tasks, steps]).swap_dims(0, 1);
+        match self.config.return_bounds() {
+            Some((lowest, highest)) => targets.clamp(lowest as f32, highest as f32),
+            None => targets,
+        }
     }
 
     /// The decoupled KLs of the online policy from the target policy at `states` (row-major

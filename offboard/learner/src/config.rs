@@ -53,6 +53,12 @@ pub struct LearnerConfig {
     pub replay_capacity: usize,
     /// Transitions in replay before updates start.
     pub min_replay: usize,
+    /// The range every task's reward lies in, `[lowest, highest]`. When it is known, the critic's
+    /// Retrace targets are clipped to the returns it allows, `[lowest, highest] / (1 − γ)`, so
+    /// an overestimating critic cannot bootstrap itself past any possible return. `None` (the
+    /// paper's) clips nothing.
+    #[serde(default)]
+    pub reward_range: Option<[f64; 2]>,
 }
 
 /// The most tasks, action samples, segments per batch, steps per segment or components.
@@ -84,6 +90,7 @@ impl LearnerConfig {
             target_period: 500,
             replay_capacity: 1_000_000 * tasks,
             min_replay: 2_000,
+            reward_range: None,
         }
     }
 
@@ -98,6 +105,12 @@ impl LearnerConfig {
             replay_capacity: 2_000_000,
             ..Self::sacx(1)
         }
+    }
+
+    /// The returns the critic's targets are clipped to, `(lowest, highest)`, from the reward range
+    /// and the discount; `None` without a reward range.
+    pub fn return_bounds(&self) -> Option<(f64, f64)> {
+        self.reward_range.map(|[lowest, highest]| (lowest / (1.0 - self.discount), highest / (1.0 - self.discount)))
     }
 
     /// Refuses a configuration that cannot train on `dims`.
@@ -137,6 +150,13 @@ impl LearnerConfig {
             self.initial_alpha_categorical,
             self.dual_learning_rate,
         ];
+        if let Some([lowest, highest]) = self.reward_range
+            && !(lowest.is_finite() && highest.is_finite() && lowest <= highest && self.discount < 1.0)
+        {
+            return Err(Error::Config(
+                "the reward range must be finite, lowest first, with a discount below 1".into(),
+            ));
+        }
         if !initial.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err(Error::Config(
                 "the starting temperature and multipliers, and the dual learning rate, must be positive".into(),
@@ -172,9 +192,20 @@ mod tests {
             LearnerConfig { initial_alpha_std: f64::INFINITY, ..LearnerConfig::sacx(7) },
             LearnerConfig { initial_temperature: -1.0, ..LearnerConfig::sacx(7) },
             LearnerConfig { tasks: 0, ..LearnerConfig::sacx(7) },
+            LearnerConfig { reward_range: Some([1.0, 0.0]), ..LearnerConfig::sacx(7) },
+            LearnerConfig { reward_range: Some([0.0, f64::NAN]), ..LearnerConfig::sacx(7) },
+            LearnerConfig { reward_range: Some([0.0, 1.0]), discount: 1.0, ..LearnerConfig::sacx(7) },
         ];
         for config in bad {
             assert!(matches!(config.validate(DIMS), Err(Error::Config(_))), "{config:?}");
         }
+    }
+
+    #[test]
+    fn the_return_bounds_are_the_reward_range_over_one_minus_the_discount() {
+        assert_eq!(LearnerConfig::sacx(7).return_bounds(), None);
+        let config = LearnerConfig { reward_range: Some([-1.0, 1.0]), discount: 0.9, ..LearnerConfig::sacx(7) };
+        let (lowest, highest) = config.return_bounds().unwrap();
+        assert!((lowest + 10.0).abs() < 1e-9 && (highest - 10.0).abs() < 1e-9, "{lowest} {highest}");
     }
 }

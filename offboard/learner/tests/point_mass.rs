@@ -236,6 +236,22 @@ fn the_lagrangian_holds_every_kl_near_its_bound_without_stalling_the_policy() {
 }
 
 #[test]
+fn a_reward_range_clips_the_critic_targets_to_the_returns_it_allows() {
+    // The right and up rewards of random episodes average about 0.25 a step, so the targets
+    // of a fresh critic start near there; a reward range of [0, 0.01] at γ = 0.95 allows
+    // returns of at most 0.2.
+    let largest_target = |reward_range| {
+        let mut agent = Learning::new(LearnerConfig { reward_range, ..small_config() }, 12);
+        random_episodes(&mut agent, 20, &mut SmallRng::seed_from_u64(13));
+        (0..30).map(|_| agent.update().expect("replay is full enough").mean_target).fold(f64::MIN, f64::max)
+    };
+    let unclipped = largest_target(None);
+    let clipped = largest_target(Some([0.0, 0.01]));
+    assert!(unclipped > 0.2, "the unclipped targets reached only {unclipped}: the test shows nothing");
+    assert!(clipped <= 0.2 + 1e-6, "a mean target of {clipped} passed the largest return of 0.2");
+}
+
+#[test]
 fn a_saved_and_loaded_checkpoint_acts_identically() {
     let mut learning = Learning::new(small_config(), 11);
     let mut rng = SmallRng::seed_from_u64(12);

@@ -7,11 +7,14 @@
 //! policy file := "PEGPLCY" version | body: postcard(PolicyFile) | crc32(body): u32 LE
 //! ```
 //!
-//! (`version` is one ASCII digit.)
+//! (`version` is one ASCII digit.) A checkpoint of version 2 ends with what version 1 did not
+//! hold ([`SinceVersion2`]); version 1 is still read.
 //!
 //! Parameters are recorded at full precision, independent of the backend, so a checkpoint
 //! written while training on one backend loads on any other. Where the bytes go (atomically,
 //! under which name) is the caller's choice.
+
+use std::ops::RangeInclusive;
 
 use burn::optim::Optimizer;
 use burn::record::Recorder;
@@ -29,8 +32,10 @@ use crate::replay_log::crc32;
 
 /// What every checkpoint starts with, before its version digit.
 const MAGIC_STEM: &[u8; 7] = b"PEGAGNT";
-/// The checkpoint format this build writes and reads.
-pub const VERSION: u8 = 1;
+/// The checkpoint format this build writes.
+pub const VERSION: u8 = 2;
+/// The oldest checkpoint format this build reads.
+pub const OLDEST_VERSION: u8 = 1;
 /// What every policy file starts with, before its version digit.
 const POLICY_STEM: &[u8; 7] = b"PEGPLCY";
 /// The policy file format this build writes and reads.
@@ -51,24 +56,33 @@ fn frame(stem: &[u8; 7], version: u8, body: &[u8]) -> Vec<u8> {
     bytes
 }
 
-/// The body of bytes [`frame`] wrote with `stem` and `version`; errors call the file `noun`
-/// ("checkpoint", "policy file").
-fn unframe<'a>(bytes: &'a [u8], stem: &[u8; 7], version: u8, noun: &str) -> Result<&'a [u8], Error> {
+/// The version and body of bytes [`frame`] wrote with `stem` and a version in `versions`; errors
+/// call the file `noun` ("checkpoint", "policy file").
+fn unframe<'a>(
+    bytes: &'a [u8],
+    stem: &[u8; 7],
+    versions: RangeInclusive<u8>,
+    noun: &str,
+) -> Result<(u8, &'a [u8]), Error> {
     let bad = |message: String| Error::Checkpoint(message);
     let header = stem.len() + 1;
     if bytes.len() < header + 4 || &bytes[..stem.len()] != stem {
         return Err(bad(format!("not a {noun} of this project")));
     }
     let found = bytes[stem.len()].wrapping_sub(b'0');
-    if found != version {
-        let age = if found < version { "an older" } else { "a newer" };
-        return Err(bad(format!("{age} {noun} format (version {found}); this build reads version {version}")));
+    if !versions.contains(&found) {
+        let age = if found < *versions.start() { "an older" } else { "a newer" };
+        let reads = match (versions.start(), versions.end()) {
+            (oldest, newest) if oldest == newest => format!("version {newest}"),
+            (oldest, newest) => format!("versions {oldest} to {newest}"),
+        };
+        return Err(bad(format!("{age} {noun} format (version {found}); this build reads {reads}")));
     }
     let (body, crc) = bytes[header..].split_at(bytes.len() - header - 4);
     if crc32(body).to_le_bytes() != crc {
         return Err(bad("checksum mismatch: the file is damaged".into()));
     }
-    Ok(body)
+    Ok((found, body))
 }
 
 /// What a policy file holds.
@@ -97,16 +111,17 @@ impl PolicySnapshot {
 
     /// A policy from bytes written by [`PolicySnapshot::to_bytes`].
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Error> {
-        let body = unframe(bytes, POLICY_STEM, POLICY_VERSION, "policy file")?;
+        let (_, body) = unframe(bytes, POLICY_STEM, POLICY_VERSION..=POLICY_VERSION, "policy file")?;
         let file: PolicyFile = postcard::from_bytes(body).map_err(|e| Error::Checkpoint(format!("unreadable: {e}")))?;
         check_fits(file.config.weights(file.dims.observation, file.dims.action, file.tasks), &file.policy, "policy")?;
         Self::from_record(&file.config, file.tasks, file.dims, file.updates, file.policy)
     }
 }
 
-/// What a checkpoint holds.
+/// What a checkpoint holds: `Later` is what versions after the first added at its end, `()`
+/// (nothing) in version 1 and [`SinceVersion2`] in version 2.
 #[derive(Serialize, Deserialize)]
-struct Checkpoint {
+struct Checkpoint<Later> {
     config: LearnerConfig,
     dims: Dims,
     updates: u64,
@@ -118,6 +133,58 @@ struct Checkpoint {
     target_critic: Vec<u8>,
     policy_optimizer: Vec<u8>,
     critic_optimizer: Vec<u8>,
+    later: Later,
+}
+
+/// What version 2 added to a checkpoint.
+#[derive(Serialize, Deserialize)]
+struct SinceVersion2 {
+    /// [`LearnerConfig::reward_range`] (version 1 had none: nothing was clipped).
+    reward_range: Option<[f64; 2]>,
+}
+
+impl Checkpoint<()> {
+    /// A version-1 checkpoint as version 2 holds it.
+    fn upgrade(self) -> Checkpoint<SinceVersion2> {
+        let Checkpoint {
+            config,
+            dims,
+            updates,
+            seed,
+            duals,
+            policy,
+            critic,
+            target_policy,
+            target_critic,
+            policy_optimizer,
+            critic_optimizer,
+            later: (),
+        } = self;
+        Checkpoint {
+            config,
+            dims,
+            updates,
+            seed,
+            duals,
+            policy,
+            critic,
+            target_policy,
+            target_critic,
+            policy_optimizer,
+            critic_optimizer,
+            later: SinceVersion2 { reward_range: None },
+        }
+    }
+}
+
+/// A checkpoint's body of `version`, as this build's [`Checkpoint`].
+fn decode(version: u8, body: &[u8]) -> Result<Checkpoint<SinceVersion2>, Error> {
+    let unreadable = |e: postcard::Error| Error::Checkpoint(format!("unreadable: {e}"));
+    if version == 1 {
+        Ok(postcard::from_bytes::<Checkpoint<()>>(body).map_err(unreadable)?.upgrade())
+    } else {
+        postcard::from_bytes(body).map_err(unreadable)
+    }
 }
 
 fn encode_error(e: impl std::fmt::Display) -> Error {
@@ -142,6 +209,7 @@ impl<B: TrainBackend> Agent<B> {
                 .map_err(encode_error)?,
             critic_optimizer: Recorder::<B>::record(&recorder, self.critic_optimizer.to_record(), ())
                 .map_err(encode_error)?,
+            later: SinceVersion2 { reward_range: self.config.reward_range },
         };
         let body = postcard::to_stdvec(&checkpoint).map_err(|e| Error::Checkpoint(format!("encoding: {e}")))?;
         Ok(frame(MAGIC_STEM, VERSION, &body))
@@ -151,8 +219,9 @@ impl<B: TrainBackend> Agent<B> {
     /// device.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, Error> {
         let bad = |message: String| Error::Checkpoint(message);
-        let body = unframe(bytes, MAGIC_STEM, VERSION, "checkpoint")?;
-        let c: Checkpoint = postcard::from_bytes(body).map_err(|e| bad(format!("unreadable: {e}")))?;
+        let (version, body) = unframe(bytes, MAGIC_STEM, OLDEST_VERSION..=VERSION, "checkpoint")?;
+        let mut c = decode(version, body)?;
+        c.config.reward_range = c.later.reward_range;
         let (dims, tasks) = (c.dims, c.config.tasks);
         check_fits(c.config.policy.weights(dims.observation, dims.action, tasks), &c.policy, "policy")?;
         check_fits(c.config.critic.weights(dims.observation, dims.action, tasks), &c.critic, "critic")?;
@@ -238,16 +307,60 @@ mod tests {
     }
 
     #[test]
+    fn the_reward_range_survives_a_checkpoint_and_version_1_had_none() {
+        let config = LearnerConfig { reward_range: Some([0.0, 1.0]), ..small_config() };
+        let agent = Agent::<CpuTrain>::new(config, DIMS, 5).unwrap();
+        let bytes = agent.to_bytes().unwrap();
+        assert_eq!(bytes[7], b'0' + VERSION);
+        let loaded = Agent::<CpuTrain>::from_bytes(&bytes).unwrap();
+        assert_eq!(loaded.config(), agent.config());
+        // The same checkpoint as version 1 wrote it: no reward range.
+        let (version, body) = unframe(&bytes, MAGIC_STEM, VERSION..=VERSION, "checkpoint").unwrap();
+        let Checkpoint {
+            config,
+            dims,
+            updates,
+            seed,
+            duals,
+            policy,
+            critic,
+            target_policy,
+            target_critic,
+            policy_optimizer,
+            critic_optimizer,
+            ..
+        } = decode(version, body).unwrap();
+        let old = Checkpoint {
+            config,
+            dims,
+            updates,
+            seed,
+            duals,
+            policy,
+            critic,
+            target_policy,
+            target_critic,
+            policy_optimizer,
+            critic_optimizer,
+            later: (),
+        };
+        let old_bytes = frame(MAGIC_STEM, 1, &postcard::to_stdvec(&old).unwrap());
+        let loaded = Agent::<CpuTrain>::from_bytes(&old_bytes).unwrap();
+        assert_eq!(loaded.config().reward_range, None);
+        assert_eq!(loaded.config().tasks, agent.config().tasks);
+    }
+
+    #[test]
     fn stored_widths_larger_than_the_stored_parameters_are_refused_before_allocating() {
         let agent = Agent::<CpuTrain>::new(small_config(), DIMS, 4).unwrap();
         let bytes = agent.to_bytes().unwrap();
-        let body = unframe(&bytes, MAGIC_STEM, VERSION, "checkpoint").unwrap();
-        let checkpoint: Checkpoint = postcard::from_bytes(body).unwrap();
+        let (version, body) = unframe(&bytes, MAGIC_STEM, VERSION..=VERSION, "checkpoint").unwrap();
+        let checkpoint = decode(version, body).unwrap();
         // Widths that would ask for terabytes, and widths whose count overflows.
         for torso in [vec![1 << 20, 1 << 20], vec![usize::MAX, 2]] {
             let mut config = checkpoint.config.clone();
             config.critic.torso = torso.clone();
-            let damaged = Checkpoint { config, ..postcard::from_bytes(body).unwrap() };
+            let damaged = Checkpoint { config, ..decode(version, body).unwrap() };
             let bytes = frame(MAGIC_STEM, VERSION, &postcard::to_stdvec(&damaged).unwrap());
             let refused = error(Agent::<CpuTrain>::from_bytes(&bytes));
             assert!(refused.contains("critic configuration needs more parameters"), "{torso:?}: {refused}");

@@ -56,8 +56,9 @@ pub struct LearnerConfig {
     /// The range every task's reward lies in, `[lowest, highest]`. When it is known, the critic's
     /// Retrace targets are clipped to the returns it allows, `[lowest, highest] / (1 − γ)`, so
     /// an overestimating critic cannot bootstrap itself past any possible return. `None` (the
-    /// paper's) clips nothing.
-    #[serde(default)]
+    /// paper's) clips nothing. A checkpoint keeps it after the rest of the configuration (see
+    /// [`crate::checkpoint`]).
+    #[serde(skip)]
     pub reward_range: Option<[f64; 2]>,
 }
 
@@ -153,9 +154,7 @@ impl LearnerConfig {
         if let Some([lowest, highest]) = self.reward_range
             && !(lowest.is_finite() && highest.is_finite() && lowest <= highest && self.discount < 1.0)
         {
-            return Err(Error::Config(
-                "the reward range must be finite, lowest first, with a discount below 1".into(),
-            ));
+            return Err(Error::Config("the reward range must be finite, lowest first, with a discount below 1".into()));
         }
         if !initial.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err(Error::Config(

@@ -315,8 +315,14 @@ fn a_checkpoint_from_before_the_split_loads() {
     assert_eq!((agent.config().tasks, agent.dims()), (2, Dims { observation: 3, action: 2 }));
     let acted = agent.snapshot().unwrap().act(&[0.1, -0.2, 0.3], 1, ActMode::Mean, &mut SmallRng::seed_from_u64(0));
     assert!(acted.unwrap().action.iter().all(|a| a.is_finite()));
-    // What it holds is what it writes back.
-    assert_eq!(agent.to_bytes().unwrap(), bytes);
+    assert_eq!(agent.config().reward_range, None, "version 1 clipped no targets");
+    // Written again, it is this build's version and holds what it held: the same bytes as
+    // before but for the version digit and what version 2 added (no reward range: one byte).
+    let again = agent.to_bytes().unwrap();
+    assert_eq!(again[7], b'0' + learner::checkpoint::VERSION);
+    let body = |b: &[u8]| b[8..b.len() - 4].to_vec();
+    assert_eq!(body(&again), [body(bytes), vec![0]].concat());
+    assert_eq!(Agent::<CpuTrain>::from_bytes(&again).unwrap().to_bytes().unwrap(), again);
 }
 
 #[test]

@@ -144,6 +144,11 @@ impl LearnerConfig {
         if !bounds.iter().all(|b| b.is_finite() && *b > 0.0) || !(0.0..=1.0).contains(&self.discount) {
             return Err(Error::Config("bounds and learning rates must be positive, the discount in [0, 1]".into()));
         }
+        if let Some([lowest, highest]) = self.reward_range
+            && !(lowest.is_finite() && highest.is_finite() && lowest <= highest && self.discount < 1.0)
+        {
+            return Err(Error::Config("the reward range must be finite, lowest first, with a discount below 1".into()));
+        }
         let initial = [
             self.initial_temperature,
             self.initial_alpha_mean,
@@ -151,11 +156,6 @@ impl LearnerConfig {
             self.initial_alpha_categorical,
             self.dual_learning_rate,
         ];
-        if let Some([lowest, highest]) = self.reward_range
-            && !(lowest.is_finite() && highest.is_finite() && lowest <= highest && self.discount < 1.0)
-        {
-            return Err(Error::Config("the reward range must be finite, lowest first, with a discount below 1".into()));
-        }
         if !initial.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err(Error::Config(
                 "the starting temperature and multipliers, and the dual learning rate, must be positive".into(),

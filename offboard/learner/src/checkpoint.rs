@@ -143,9 +143,10 @@ struct SinceVersion2 {
     reward_range: Option<[f64; 2]>,
 }
 
-impl Checkpoint<()> {
-    /// A version-1 checkpoint as version 2 holds it.
-    fn upgrade(self) -> Checkpoint<SinceVersion2> {
+impl<Later> Checkpoint<Later> {
+    /// The same checkpoint with `later` in place of what it held after the first version's
+    /// fields: how a version-1 checkpoint becomes this build's.
+    fn with_later<Other>(self, later: Other) -> Checkpoint<Other> {
         let Checkpoint {
             config,
             dims,
@@ -158,7 +159,7 @@ impl Checkpoint<()> {
             target_critic,
             policy_optimizer,
             critic_optimizer,
-            later: (),
+            later: _,
         } = self;
         Checkpoint {
             config,
@@ -172,7 +173,7 @@ impl Checkpoint<()> {
             target_critic,
             policy_optimizer,
             critic_optimizer,
-            later: SinceVersion2 { reward_range: None },
+            later,
         }
     }
 }
@@ -181,7 +182,8 @@ impl Checkpoint<()> {
 fn decode(version: u8, body: &[u8]) -> Result<Checkpoint<SinceVersion2>, Error> {
     let unreadable = |e: postcard::Error| Error::Checkpoint(format!("unreadable: {e}"));
     if version == 1 {
-        Ok(postcard::from_bytes::<Checkpoint<()>>(body).map_err(unreadable)?.upgrade())
+        let old: Checkpoint<()> = postcard::from_bytes(body).map_err(unreadable)?;
+        Ok(old.with_later(SinceVersion2 { reward_range: None }))
     } else {
         postcard::from_bytes(body).map_err(unreadable)
     }
@@ -316,34 +318,7 @@ mod tests {
         assert_eq!(loaded.config(), agent.config());
         // The same checkpoint as version 1 wrote it: no reward range.
         let (version, body) = unframe(&bytes, MAGIC_STEM, VERSION..=VERSION, "checkpoint").unwrap();
-        let Checkpoint {
-            config,
-            dims,
-            updates,
-            seed,
-            duals,
-            policy,
-            critic,
-            target_policy,
-            target_critic,
-            policy_optimizer,
-            critic_optimizer,
-            ..
-        } = decode(version, body).unwrap();
-        let old = Checkpoint {
-            config,
-            dims,
-            updates,
-            seed,
-            duals,
-            policy,
-            critic,
-            target_policy,
-            target_critic,
-            policy_optimizer,
-            critic_optimizer,
-            later: (),
-        };
+        let old = decode(version, body).unwrap().with_later(());
         let old_bytes = frame(MAGIC_STEM, 1, &postcard::to_stdvec(&old).unwrap());
         let loaded = Agent::<CpuTrain>::from_bytes(&old_bytes).unwrap();
         assert_eq!(loaded.config().reward_range, None);

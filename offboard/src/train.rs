@@ -65,7 +65,7 @@ pub enum Algorithm {
 /// per target period, and value propagates a few ticks per period. At 25, a run of 20,000
 /// updates has 800 target periods. A deviation from the paper, made for the update budget
 /// (`docs/learning/`: in 4,000 updates from reloaded data the policy's standard deviations fell
-/// from 0.50 to 0.32 with 25, and to 0.47 with 100).
+/// from 0.50 to 0.32 with 25, and to 0.48 with 100).
 pub const TARGET_PERIOD: u64 = 25;
 
 /// Bound on the standard deviations' KL per action dimension, ε_Σ, in `peg train`: the paper's is
@@ -75,8 +75,9 @@ pub const TARGET_PERIOD: u64 = 25;
 pub const EPSILON_STD: f64 = 5e-4;
 
 /// Starting multiplier on the standard deviations' KL in `peg train`: MPO's reference
-/// implementation starts at 1,000, near where the multiplier settles for ε_Σ = 1e-5. Adam
-/// moves it about 0.01 an update, so it starts near where it settles for [`EPSILON_STD`].
+/// implementation starts at 1,000. Adam moves it about 0.01 an update, so from 1,000 it can
+/// fall by only about 200 in a run of 20,000 updates, whatever the KL; from 100 it can reach
+/// wherever the KL puts it within the run.
 pub const INITIAL_ALPHA_STD: f64 = 100.0;
 
 impl Algorithm {

@@ -4,8 +4,8 @@
 //!
 //! Columns: `update, critic_loss, mean_target, log_likelihood`, then per task
 //! `temperature_T, kl_e_step_T, kl_categorical_T, alpha_categorical_T`, then per action dimension
-//! `kl_mean_D, alpha_mean_D, kl_std_D, alpha_std_D, policy_std_D`, then the bounds `epsilon, epsilon_categorical,
-//! epsilon_mean, epsilon_std`.
+//! `kl_mean_D, alpha_mean_D, kl_std_D, alpha_std_D, policy_std_D`, then the bounds `epsilon,
+//! epsilon_categorical, epsilon_mean, epsilon_std`.
 
 use std::fs::{File, OpenOptions};
 use std::io::Write;

@@ -139,8 +139,8 @@ pub struct TrainConfig {
     pub seed_expert_episodes: u32,
     /// Standard deviation of the seeding expert's Gaussian noise, in the network's action box.
     pub expert_noise: f32,
-    /// A run directory whose replay a fresh agent starts from ("reloaded data").
-    pub reload_replay: Option<PathBuf>,
+    /// Run directories whose replays a fresh agent starts from, in this order ("reloaded data").
+    pub reload_replay: Vec<PathBuf>,
     /// Cells served by `peg cell`, each driven by an actor of its own beside the local ones.
     pub cells: Vec<CellAddress>,
     /// How long an actor waits for its lost remote cell to come back before the run stops.
@@ -169,7 +169,7 @@ impl TrainConfig {
             segments: 3,
             seed_expert_episodes: 0,
             expert_noise: 0.02,
-            reload_replay: None,
+            reload_replay: Vec::new(),
             cells: Vec::new(),
             reconnect_for: Duration::from_secs(60),
             key: None,
@@ -467,7 +467,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     // it is run again whole, under a new generation of episode ids.
     let learner = agent.config();
     let (mut replay, _) = LoggedReplay::open(&log_path, learner.replay_capacity, dims, learner.tasks)?;
-    if let Some(dir) = config.reload_replay.as_ref().filter(|_| !config.resume) {
+    for dir in config.reload_replay.iter().filter(|_| !config.resume) {
         let reloaded = ReplayLog::read(&run_paths(dir).2)?;
         for t in reloaded.transitions {
             replay.insert(t)?;

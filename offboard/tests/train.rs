@@ -171,7 +171,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
 }
 
 #[test]
-fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_another_runs_replay() {
+fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_other_runs_replays() {
     let first = scratch("seeded");
     let short = ["--episodes", "1", "--episode-ticks", "80", "--min-replay", "100000"];
     let status = peg(&[&short[..], &["--seed-expert-episodes", "2"]].concat(), &first).status().unwrap();
@@ -192,7 +192,17 @@ fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_another_runs_replay()
     let reloaded = ReplayLog::open(&second.join("replay.log")).unwrap().1.transitions;
     assert_eq!(reloaded.len(), seeded.len() + own);
     assert_eq!(reloaded[..seeded.len()], seeded[..], "the reloaded transitions are the first run's");
-    for dir in [first, second] {
+
+    // Two data sets, read in the order given, then the third run's own episode.
+    let third = scratch("reloaded-twice");
+    let both = ["--reload-replay", first.to_str().unwrap(), "--reload-replay", second.to_str().unwrap()];
+    let status = peg(&[&short[..], &both].concat(), &third).status().unwrap();
+    assert!(status.success(), "{status}");
+    let twice = ReplayLog::open(&third.join("replay.log")).unwrap().1.transitions;
+    assert_eq!(twice.len(), seeded.len() + reloaded.len() + own);
+    assert_eq!(twice[..seeded.len()], seeded[..], "the first data set comes first");
+    assert_eq!(twice[seeded.len()..][..reloaded.len()], reloaded[..], "then the second");
+    for dir in [first, second, third] {
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -258,9 +258,10 @@ struct TrainArgs {
     /// Standard deviation of the seeding expert's Gaussian noise, in the action box [-1, 1].
     #[arg(long, default_value_t = 0.02)]
     expert_noise: f32,
-    /// Start from the replay of an earlier run directory ("reloaded data").
+    /// Start from the replay of an earlier run directory ("reloaded data"); repeat it to start
+    /// from several, read in the order given.
     #[arg(long)]
-    reload_replay: Option<PathBuf>,
+    reload_replay: Vec<PathBuf>,
     /// Transitions in replay before updates start (default: the learner's, 2000).
     #[arg(long)]
     min_replay: Option<usize>,

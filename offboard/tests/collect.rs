@@ -70,6 +70,31 @@ fn collected_episodes_carry_their_behaviours_density_and_nothing_is_overwritten(
 }
 
 #[test]
+fn an_episode_the_wrench_limit_stopped_ends_in_a_terminal_state_and_others_do_not() {
+    let out = std::env::temp_dir().join(format!("peg-collect-terminal-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    // At this much noise the expert's fingers soon strike the peg or the floor hard enough.
+    let mut config = config(out.clone(), 0.3);
+    config.rig.controller.episode_ticks = 600;
+    config.episodes = 3;
+    collect(&config, |_| {}).unwrap();
+    let transitions = ReplayLog::open(&out.join("replay.log")).unwrap().1.transitions;
+    let episodes = std::fs::read_to_string(out.join("episodes.jsonl")).unwrap();
+    let mut stopped = 0;
+    for (i, line) in episodes.lines().enumerate() {
+        let record: serde_json::Value = serde_json::from_str(line).unwrap();
+        let wrench_stop = record["end_reason"] == "wrench_limit";
+        stopped += usize::from(wrench_stop);
+        let last = transitions.iter().rfind(|t| t.episode == i as u64 + 1).expect("the episode's transitions");
+        assert!(last.last);
+        assert_eq!(last.terminal, wrench_stop, "episode {}: {line}", i + 1);
+        assert!(transitions.iter().filter(|t| t.episode == i as u64 + 1 && !t.last).all(|t| !t.terminal));
+    }
+    assert!(stopped > 0, "no episode met the wrench limit: {episodes}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
 fn a_noise_that_is_not_positive_is_refused() {
     for noise in [0.0, -0.1, f32::NAN] {
         let out = std::env::temp_dir().join(format!("peg-collect-bad-{}-{noise}", std::process::id()));

@@ -467,9 +467,10 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     // it is run again whole, under a new generation of episode ids.
     let learner = agent.config();
     let (mut replay, _) = LoggedReplay::open(&log_path, learner.replay_capacity, dims, learner.tasks)?;
-    for dir in config.reload_replay.iter().filter(|_| !config.resume) {
-        let reloaded = ReplayLog::read(&run_paths(dir).2)?;
-        for t in reloaded.transitions {
+    // Every data set is read before any goes in, so that a bad one leaves the new run's log empty.
+    let reloaded = config.reload_replay.iter().filter(|_| !config.resume).map(|dir| ReplayLog::read(&run_paths(dir).2));
+    for log in reloaded.collect::<Result<Vec<_>, _>>()? {
+        for t in log.transitions {
             replay.insert(t)?;
         }
     }

@@ -202,8 +202,18 @@ fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_other_runs_replays() 
     assert_eq!(twice.len(), seeded.len() + reloaded.len() + own);
     assert_eq!(twice[..seeded.len()], seeded[..], "the first data set comes first");
     assert_eq!(twice[seeded.len()..][..reloaded.len()], reloaded[..], "then the second");
-    for dir in [first, second, third] {
-        std::fs::remove_dir_all(dir).unwrap();
+
+    // A data set that cannot be read stops the run before any of the others goes in.
+    let fourth = scratch("reloaded-bad");
+    let missing = first.join("no-such-run");
+    let with_bad = ["--reload-replay", first.to_str().unwrap(), "--reload-replay", missing.to_str().unwrap()];
+    let output = peg(&[&short[..], &with_bad].concat(), &fourth).output().unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("no-such-run"), "{output:?}");
+    let log = fourth.join("replay.log");
+    assert!(!log.exists() || ReplayLog::read(&log).unwrap().transitions.is_empty(), "the first data set went in");
+    for dir in [first, second, third, fourth] {
+        let _ = std::fs::remove_dir_all(dir);
     }
 }
 

@@ -92,17 +92,19 @@ type Series<'a> = (&'a str, Vec<(f64, f64)>);
 fn figure(path: &Path, title: &str, y_label: &str, series: &[Series]) -> Result<(), Error> {
     let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    chart(&root, title, "episode", y_label, series)?;
+    chart(&root, title, "episode", y_label, series, 2)?;
     root.present().map_err(plot_error)
 }
 
-/// One chart on `area`: a line per series, the x axis from 1 to the last point's x.
+/// One chart on `area`: a line per series, `line_width` pixels wide, the x axis from 1 to the
+/// last point's x.
 fn chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
     x_label: &str,
     y_label: &str,
     series: &[Series],
+    line_width: u32,
 ) -> Result<(), Error>
 where
     DB::ErrorType: 'static,
@@ -122,7 +124,7 @@ where
     for (i, (name, points)) in series.iter().enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         chart
-            .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(2)))
+            .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(line_width)))
             .map_err(plot_error)?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
@@ -195,7 +197,9 @@ fn draw_panels(path: &Path, panels: &[(&str, &str, Vec<Series>)]) -> Result<(), 
     let root = BitMapBackend::new(path, (1600, 1500)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
     for (area, (title, y_label, series)) in root.split_evenly((3, 2)).iter().zip(panels) {
-        chart(area, title, "update", y_label, series)?;
+        // One pixel wide: plotters joins thick lines with mitres, which at the sharp turns of
+        // these spiky curves reach far past the point (below a loss of zero, into the next panel).
+        chart(area, title, "update", y_label, series, 1)?;
     }
     root.present().map_err(plot_error)
 }

@@ -2,7 +2,8 @@
 
 Closes the fingers, centres the pinch point over the resting peg, then lowers it at a constant
 speed until the controller stops the arm at its 15 N wrench limit. Prints, for each speed, the
-last two ticks before the stop: the pads' height above the peg's top and the largest wrist force component.
+tick before the force crossed the limit and the tick it did: the pads' height above the peg's
+top and the largest wrist force component.
 
     pip install target/wheels/peg_cell-*.whl   # see the README's Python section
     python3 docs/learning/wrench-limit/press.py

@@ -226,13 +226,10 @@ fn main() {
     let config_path = args.get(1).map(String::as_str);
     let cell = match config_path {
         None => CellConfig::default(),
-        Some(path) => match std::fs::read_to_string(path)
-            .map_err(|e| e.to_string())
-            .and_then(|text| CellConfig::from_toml(&text).map_err(|e| e.to_string()))
-        {
+        Some(path) => match CellConfig::from_file(std::path::Path::new(path)) {
             Ok(cell) => cell,
             Err(e) => {
-                eprintln!("episodes: {path}: {e}");
+                eprintln!("episodes: {e}");
                 std::process::exit(2);
             }
         },

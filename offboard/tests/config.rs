@@ -1,5 +1,6 @@
 //! `peg config` and `--config FILE`: the defaults written out run as they are, a file's values
-//! reach the controller, and a bad file is refused, naming it, before anything moves.
+//! reach the controller, and a bad file is refused, naming it, before anything moves. The same
+//! for the cell's `--cell-config FILE`.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -85,5 +86,62 @@ fn a_bad_configuration_is_refused_naming_the_file_before_anything_runs() {
         assert!(!out.join("episodes.jsonl").exists(), "{name}: episodes ran");
         let checked = peg(&["config", "--check", file.to_str().unwrap()]);
         assert!(!checked.status.success(), "{name}: peg config --check accepted it");
+    }
+}
+
+/// The cell configuration in the first recording's header, as JSON.
+fn recorded_cell(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("recordings").join("episode-000001.jsonl")).unwrap();
+    let header: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    header["cell"].clone()
+}
+
+#[test]
+fn a_cell_configuration_file_reaches_the_cell_and_its_recording_replays() {
+    let dir = scratch("cell");
+    let file = dir.join("cell.toml");
+    std::fs::write(&file, "[arm.compliance]\nstiffness = [700, 800, 800, 800, 500, 500, 500]\n").unwrap();
+    let (rigid, compliant) = (dir.join("rigid"), dir.join("compliant"));
+    let short = ["--episode-ticks", "30", "--record"];
+    let ran = run(&rigid, &short);
+    assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+    let ran = run(&compliant, &[&short[..], &["--cell-config", file.to_str().unwrap()]].concat());
+    assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
+    assert!(recorded_cell(&rigid)["arm"]["compliance"].is_null());
+    let compliance = &recorded_cell(&compliant)["arm"]["compliance"];
+    assert_eq!(compliance["stiffness"][0], 700.0, "{compliance}");
+    assert_eq!(compliance["damping"][0], 80.0, "the file's missing keys take their defaults: {compliance}");
+    // The replay rebuilds the compliant cell from the header and reproduces every observation.
+    let recording = compliant.join("recordings").join("episode-000001.jsonl");
+    let replayed = peg(&["replay", recording.to_str().unwrap()]);
+    assert!(replayed.status.success(), "{}", String::from_utf8_lossy(&replayed.stderr));
+}
+
+#[test]
+fn a_bad_cell_configuration_is_refused_naming_the_file_before_anything_runs() {
+    let dir = scratch("bad-cell");
+    let cases: &[(&str, &str)] = &[
+        ("unknown-key", "[arm.complience]\n"),
+        ("negative-stiffness", "[arm.compliance]\nstiffness = [800, 800, 800, 800, 500, 500, -500]\n"),
+        ("short-array", "[arm.compliance]\ninertia = [1, 1]\n"),
+        ("tick-mismatch", "[physics]\ndt = 0.002\n"),
+    ];
+    let mut files: Vec<(String, PathBuf)> = cases
+        .iter()
+        .map(|(name, text)| {
+            let file = dir.join(format!("{name}.toml"));
+            std::fs::write(&file, text).unwrap();
+            (name.to_string(), file)
+        })
+        .collect();
+    files.push(("missing".into(), dir.join("no-such-file.toml")));
+    for (name, file) in files {
+        let out = dir.join(format!("out-{name}"));
+        let ran = run(&out, &["--cell-config", file.to_str().unwrap()]);
+        let stderr = String::from_utf8_lossy(&ran.stderr);
+        assert!(!ran.status.success(), "{name}: accepted");
+        assert!(stderr.contains(file.to_str().unwrap()), "{name}: the error does not name the file: {stderr}");
+        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+        assert!(!out.join("episodes.jsonl").exists(), "{name}: episodes ran");
     }
 }

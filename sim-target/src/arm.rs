@@ -2,12 +2,14 @@
 //! and the joint torques (gravity plus the wrist load mapped through the Jacobian).
 //!
 //! The arm is kinematic in the physics world: the drives integrate their velocities, and every
-//! physics step places the link bodies at the resulting poses. SI units, f64.
+//! physics step places the link bodies at the resulting poses, deflected by the joints' springs
+//! when the arm is configured compliant. SI units, f64.
 
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use protocol::can::CommandMode;
 
 use crate::Error;
+use crate::config::JointCompliance;
 
 /// The project's robot description (shared with the controller's own model).
 pub const URDF: &str = include_str!("../../robot/sawyer_2f85.urdf");
@@ -172,7 +174,7 @@ impl ArmModel {
         torque: &Vector3<f64>,
     ) -> [f64; JOINTS] {
         let gravity = Vector3::new(0.0, 0.0, -9.81);
-        let sensor = poses[self.sensor_link].translation.vector;
+        let load = self.load_torques(poses, force, torque);
         let mut tau = [0.0; JOINTS];
         for (i, link) in self.links.iter().enumerate() {
             let Some((j, axis)) = link.joint else { continue };
@@ -185,10 +187,55 @@ impl ArmModel {
                 let c = poses[k] * nalgebra::Point3::from(other.com);
                 moment += (c.coords - o).cross(&(gravity * other.mass));
             }
-            moment += (sensor - o).cross(force) + torque;
-            tau[j] = -z.dot(&moment);
+            tau[j] = -z.dot(&moment) - load[j];
         }
         tau
+    }
+
+    /// The torque about each joint's axis of `force` and `torque` (world frame, N and N·m)
+    /// applied at the sensor frame's origin: the wrist load mapped through the Jacobian.
+    pub fn load_torques(&self, poses: &[Isometry3<f64>], force: &Vector3<f64>, torque: &Vector3<f64>) -> [f64; JOINTS] {
+        let sensor = poses[self.sensor_link].translation.vector;
+        let mut tau = [0.0; JOINTS];
+        for (link, pose) in self.links.iter().zip(poses).take(self.sensor_link + 1) {
+            if let Some((j, axis)) = link.joint {
+                let z = pose.rotation * axis.into_inner();
+                tau[j] = z.dot(&((sensor - pose.translation.vector).cross(force) + torque));
+            }
+        }
+        tau
+    }
+}
+
+/// The joints' deflections from their commanded angles under the wrist load, when the arm is
+/// compliant ([`JointCompliance`]): per joint, inertia × deflection'' = load torque − stiffness ×
+/// deflection − damping × deflection'. Integrated implicitly, so any stiffness is stable at any
+/// step; the load is the one the last physics step measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointSprings {
+    compliance: JointCompliance,
+    /// Actual minus commanded angle, rad.
+    pub deflection: [f64; JOINTS],
+    /// Its rate, rad/s.
+    pub rate: [f64; JOINTS],
+}
+
+impl JointSprings {
+    /// Springs at rest.
+    pub fn new(compliance: JointCompliance) -> Self {
+        Self { compliance, deflection: [0.0; JOINTS], rate: [0.0; JOINTS] }
+    }
+
+    /// Advances the deflections by `dt` under `load` (torque about each joint, N·m).
+    pub fn step(&mut self, load: &[f64; JOINTS], dt: f64) {
+        let c = &self.compliance;
+        for j in 0..JOINTS {
+            let (k, d, m) = (c.stiffness[j], c.damping[j], c.inertia[j]);
+            let rate =
+                (self.rate[j] + dt / m * (load[j] - k * self.deflection[j])) / (1.0 + dt * d / m + dt * dt * k / m);
+            self.rate[j] = rate;
+            self.deflection[j] += dt * rate;
+        }
     }
 }
 

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::PhysicsWorld;
 
 use crate::Error;
-use crate::arm::{ArmModel, JOINTS, JointDrives};
+use crate::arm::{ArmModel, JOINTS, JointDrives, JointSprings};
 use crate::config::{CellConfig, SENSOR_PERIOD};
 use crate::geometry;
 use crate::gripper::{GripperCommand, GripperDrive, GripperReading};
@@ -98,6 +98,8 @@ pub struct Cell {
     world: PhysicsWorld,
     bodies: Bodies,
     drives: JointDrives,
+    /// The joints' deflections, when the arm is compliant; none while a reset settles.
+    springs: Option<JointSprings>,
     gripper: GripperDrive,
     link_poses: Vec<Isometry3<f64>>,
     /// Raw wrist load (sensor frame, SI) summed over the current sensor window, and its count.
@@ -106,6 +108,8 @@ pub struct Cell {
     sensor_window: u32,
     /// The latest raw sensor sample (sensor frame, SI).
     raw: [f64; 6],
+    /// The last physics step's wrist load, before the sensor's averaging (sensor frame, SI).
+    step_load: [f64; 6],
     tare: [f64; 6],
     noise: ChaCha8Rng,
     time: f64,
@@ -131,11 +135,13 @@ impl Cell {
             world,
             bodies,
             drives,
+            springs: None,
             gripper,
             link_poses,
             window: ([0.0; 6], 0),
             sensor_window,
             raw: [0.0; 6],
+            step_load: [0.0; 6],
             tare: [0.0; 6],
             noise: ChaCha8Rng::seed_from_u64(0),
             time: 0.0,
@@ -165,6 +171,7 @@ impl Cell {
         self.model.link_poses(&posture, &mut self.link_poses);
         (self.world, self.bodies) = world::build(&self.config, &self.model, &self.shapes, &self.link_poses, &peg);
         self.drives = JointDrives::new(self.model.limits, posture, self.config.arm.max_acceleration);
+        self.springs = None;
         self.gripper = GripperDrive::new(self.config.gripper.default_force, self.config.gripper.max_stroke_speed);
         self.noise = ChaCha8Rng::seed_from_u64(rng.random());
         self.tare = [0.0; 6];
@@ -176,6 +183,8 @@ impl Cell {
             self.physics_step();
         }
         self.tare = self.raw;
+        // The springs start with the tared sensor: the tool's weight is the servos' to carry.
+        self.springs = self.config.arm.compliance.clone().map(JointSprings::new);
         self.time = 0.0;
     }
 
@@ -228,7 +237,8 @@ impl Cell {
     pub fn physics_step(&mut self) {
         let dt = self.config.physics.dt;
         self.drives.step(dt);
-        self.model.link_poses(&self.drives.position, &mut self.link_poses);
+        let q = self.joint_positions();
+        self.model.link_poses(&q, &mut self.link_poses);
         for &(link, body) in &self.bodies.links {
             self.world.bodies[body].set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
         }
@@ -243,7 +253,19 @@ impl Cell {
         let substeps = f64::from(iterations);
         self.gripper.measure(&self.world, &self.bodies, dt, substeps);
         self.sample_wrist(dt, substeps);
+        self.deflect(dt);
         self.time += dt;
+    }
+
+    /// Moves the compliant joints' springs under the load the step just measured (tared, so
+    /// what deflects the arm is what touches the tool, and the tool's inertia).
+    fn deflect(&mut self, dt: f64) {
+        let Some(springs) = &mut self.springs else { return };
+        let sensor = self.link_poses[self.model.sensor_link].rotation;
+        let load: [f64; 6] = std::array::from_fn(|i| self.step_load[i] - self.tare[i]);
+        let force = sensor * Vector3::new(load[0], load[1], load[2]);
+        let torque = sensor * Vector3::new(load[3], load[4], load[5]);
+        springs.step(&self.model.load_torques(&self.link_poses, &force, &torque), dt);
     }
 
     /// Whether anything needs the full solver: the gripper touches something, or the peg moves.
@@ -276,6 +298,7 @@ impl Cell {
         let to_torque = substeps / dt / (MM * MM); // kg·mm²/s → N·m
         let sample: [f64; 6] =
             std::array::from_fn(|i| f64::from(impulses[i]) * if i < 3 { to_force } else { to_torque });
+        self.step_load = sample;
         let (sum, n) = &mut self.window;
         for (s, v) in sum.iter_mut().zip(sample) {
             *s += v;
@@ -309,9 +332,11 @@ impl Cell {
         let force = sensor.rotation * Vector3::new(self.raw[0], self.raw[1], self.raw[2]);
         let torque = sensor.rotation * Vector3::new(self.raw[3], self.raw[4], self.raw[5]);
         let tau = self.model.joint_torques(&self.link_poses, &force, &torque);
+        let position = self.joint_positions();
+        let deflection_rate = self.springs.as_ref().map_or([0.0; JOINTS], |s| s.rate);
         let joints = std::array::from_fn(|j| JointReading {
-            position: self.drives.position[j],
-            velocity: self.drives.velocity[j],
+            position: position[j],
+            velocity: self.drives.velocity[j] + deflection_rate[j],
             torque: tau[j],
             at_limit: self.drives.at_limit(j),
         });
@@ -328,7 +353,7 @@ impl Cell {
         world::to_si(self.world.bodies[self.bodies.peg].linvel())
     }
 
-    /// Pose of the pinch point from the drives' joint angles, world frame.
+    /// Pose of the pinch point at the joints' angles, world frame.
     pub fn pinch_pose(&self) -> Isometry3<f64> {
         self.link_poses[self.model.pinch_link]
     }
@@ -338,9 +363,13 @@ impl Cell {
         self.link_poses[self.model.sensor_link]
     }
 
-    /// The drives' joint angles.
+    /// The joints' angles: the drives' commanded angles, deflected by the springs of a compliant
+    /// arm.
     pub fn joint_positions(&self) -> [f64; JOINTS] {
-        self.drives.position
+        match &self.springs {
+            Some(s) => std::array::from_fn(|j| self.drives.position[j] + s.deflection[j]),
+            None => self.drives.position,
+        }
     }
 
     /// World poses of every arm link (for drawing).

@@ -111,11 +111,47 @@ pub struct ArmConfig {
     pub start_posture: [f64; 7],
     /// Acceleration limit of every drive, rad/s² (ours: the facts file has none).
     pub max_acceleration: f64,
+    /// The joints' yield to a load on the wrist (`[arm.compliance]`; an empty table takes the
+    /// defaults). Absent by default: the arm then follows its commands exactly, whatever it
+    /// touches.
+    pub compliance: Option<JointCompliance>,
 }
 
 impl Default for ArmConfig {
     fn default() -> Self {
-        Self { start_posture: [-0.2909, -1.2200, 0.0437, 1.5734, -0.0160, 1.2177, 3.0719], max_acceleration: 10.0 }
+        Self {
+            start_posture: [-0.2909, -1.2200, 0.0437, 1.5734, -0.0160, 1.2177, 3.0719],
+            max_acceleration: 10.0,
+            compliance: None,
+        }
+    }
+}
+
+/// Each joint as a spring and damper between its commanded angle and its actual one, loaded by
+/// the wrist's measured load: a touch deflects the arm instead of meeting an infinitely stiff one.
+/// The defaults are MuJoCo Menagerie's Sawyer position servos (simulation values, not hardware
+/// figures): stiffness 800 N·m/rad and damping 80 N·m·s/rad on joints 0–3, 500 and 50 on 4–6,
+/// armature 1 kg·m² on every joint. In free air nothing loads the wrist but the tool's own
+/// inertia, so the arm follows its commands as the rigid one does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JointCompliance {
+    /// Stiffness of each joint about its commanded angle, N·m/rad.
+    pub stiffness: [f64; 7],
+    /// Damping of each joint's deflection, N·m·s/rad.
+    pub damping: [f64; 7],
+    /// Inertia each joint's deflection moves, kg·m² (the servo's armature; the links' own
+    /// inertia is left out).
+    pub inertia: [f64; 7],
+}
+
+impl Default for JointCompliance {
+    fn default() -> Self {
+        Self {
+            stiffness: [800.0, 800.0, 800.0, 800.0, 500.0, 500.0, 500.0],
+            damping: [80.0, 80.0, 80.0, 80.0, 50.0, 50.0, 50.0],
+            inertia: [1.0; 7],
+        }
     }
 }
 
@@ -175,6 +211,16 @@ impl CellConfig {
         Ok(config)
     }
 
+    /// Reads and validates a TOML file; every error names the file.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, Error> {
+        let named = |e: &dyn std::fmt::Display| Error::Config(format!("{}: {e}", path.display()));
+        let text = std::fs::read_to_string(path).map_err(|e| named(&e))?;
+        Self::from_toml(&text).map_err(|e| match e {
+            Error::Config(message) => named(&message),
+            other => other,
+        })
+    }
+
     /// Checks that every value is usable.
     pub fn validate(&self) -> Result<(), Error> {
         let positive = [
@@ -191,10 +237,19 @@ impl CellConfig {
             ("peg.density", self.peg.density),
             ("peg.friction", self.peg.friction),
         ];
-        for (name, v) in positive {
+        let compliance = self.arm.compliance.iter().flat_map(|c| {
+            let each = |name: &'static str, values: [f64; 7]| values.into_iter().map(move |v| (name, v));
+            each("arm.compliance.stiffness", c.stiffness).chain(each("arm.compliance.inertia", c.inertia))
+        });
+        for (name, v) in positive.into_iter().chain(compliance) {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::Config(format!("{name} must be a positive number, got {v}")));
             }
+        }
+        if let Some(c) = &self.arm.compliance
+            && c.damping.iter().any(|d| !(d.is_finite() && *d >= 0.0))
+        {
+            return Err(Error::Config("arm.compliance.damping must be zero or positive".into()));
         }
         if self.physics.steps_per_tick == 0
             || self.physics.solver_iterations == 0
@@ -238,5 +293,17 @@ mod tests {
         assert!(short.contains("50 ms control tick") && short.contains("0.0250"), "{short}");
         let coarse = physics("dt = 0.025\nsteps_per_tick = 2").unwrap_err().to_string();
         assert!(coarse.contains("10 ms sample period"), "{coarse}");
+    }
+
+    #[test]
+    fn an_empty_compliance_table_takes_the_defaults_and_bad_values_are_refused() {
+        assert_eq!(CellConfig::default().arm.compliance, None);
+        let on = CellConfig::from_toml("[arm.compliance]").unwrap();
+        assert_eq!(on.arm.compliance, Some(JointCompliance::default()));
+        let soft = CellConfig::from_toml("[arm.compliance]\nstiffness = [1, 2, 3, 4, 5, 6, 0]").unwrap_err();
+        assert!(soft.to_string().contains("arm.compliance.stiffness must be a positive number, got 0"), "{soft}");
+        let damping = CellConfig::from_toml("[arm.compliance]\ndamping = [1, 2, 3, 4, 5, 6, -1]").unwrap_err();
+        assert!(damping.to_string().contains("arm.compliance.damping"), "{damping}");
+        assert!(CellConfig::from_toml("[arm.compliance]\nstiffness = [1, 2]").is_err());
     }
 }

@@ -11,6 +11,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use protocol::link::OrientationRequest;
 use rt_controller::ControllerConfig;
+use sim_target::CellConfig;
 
 use offboard::Error;
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
@@ -145,16 +146,23 @@ struct RigArgs {
     /// writes the defaults), validated before anything moves.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Simulated cell configuration (TOML: physics, layout, the arm's drives and compliance,
+    /// gripper, sensor, peg; missing keys take their defaults), validated before anything moves.
+    #[arg(long)]
+    cell_config: Option<PathBuf>,
 }
 
 impl RigArgs {
-    /// The cell, controller and link: the controller from `--config` (or the defaults), with
-    /// `--episode-ticks` in place of its episode length.
+    /// The cell, controller and link: the cell from `--cell-config` and the controller from
+    /// `--config` (or their defaults), with `--episode-ticks` in place of its episode length.
     fn rig(&self) -> Result<RigConfig, Error> {
         let mut rig = RigConfig {
             controller: ControllerConfig::from_file_or_default(self.config.as_deref())?,
             ..RigConfig::default()
         };
+        if let Some(path) = &self.cell_config {
+            rig.cell = CellConfig::from_file(path)?;
+        }
         if let Some(ticks) = self.episode_ticks {
             if ticks == 0 {
                 return Err(Error::Usage("--episode-ticks must be at least 1".into()));

@@ -1,6 +1,6 @@
 """Which of the controller's wrench limits each wrench stop in a replay log crossed.
 
-Usage: python3 stops.py REPLAY.log [...] [--force-limit N] [--torque-limit NM]
+Usage: python3 stops.py REPLAY.log [...] [--force-limit N] [--torque-limit NM] [--skip K]
 
 Reads the log's format (`offboard/learner/src/replay_log.rs`: PEGRPLY2, then records of
 length, CRC-32 and a postcard payload) and, for every terminal step (a wrench stop: the time
@@ -8,7 +8,8 @@ limit's end is not terminal), the wrist force and torque features of the observa
 ended it (`offboard/src/features.rs`: per tick, force ÷ 50 N at features 21-23 and torque ÷
 5 N·m at 24-26, three ticks stacked). The largest of the three ticks is the reading that
 crossed. Prints how many stops crossed the force limit, the torque limit, or both, and
-the deciles of the (force, torque) pairs.
+the deciles of the (force, torque) pairs. `--skip K` leaves out each log's first K stops: a
+training run's log begins with the data it reloaded.
 """
 import argparse
 import collections
@@ -68,11 +69,14 @@ def main():
     parser.add_argument("logs", nargs="+")
     parser.add_argument("--force-limit", type=float, default=15.0)
     parser.add_argument("--torque-limit", type=float, default=2.0)
+    parser.add_argument("--skip", type=int, default=0, metavar="K", help="leave out each log's first K stops")
     args = parser.parse_args()
     for path in args.logs:
         kinds = collections.Counter()
         readings = []
-        for obs in terminal_observations(path):
+        for n, obs in enumerate(terminal_observations(path)):
+            if n < args.skip:
+                continue
             ticks = [obs[k * FEATURES : (k + 1) * FEATURES] for k in range(len(obs) // FEATURES)]
             force = max(abs(x) * FORCE_SCALE for t in ticks for x in t[FORCE])
             torque = max(abs(x) * TORQUE_SCALE for t in ticks for x in t[TORQUE])

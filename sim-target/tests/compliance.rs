@@ -21,8 +21,8 @@ fn largest_force(cell: &Cell) -> f64 {
 
 /// Closes the fingers over a peg lying at the basket's centre, then lowers the pinch point at
 /// `speed` (m/s) onto it. Returns the largest wrist force of every tick from the first one that
-/// reads over 0.5 N until one reads over 15 N (or 40 ticks), and the pinch point's height then.
-fn press(cell: &mut Cell, speed: f64) -> (Vec<f64>, f64) {
+/// reads over 0.5 N until one reads over 15 N (or 40 ticks).
+fn press(cell: &mut Cell, speed: f64) -> Vec<f64> {
     let floor = cell.config().layout.basket_floor;
     let peg = Isometry3::from_parts(
         Translation3::new(floor[0], floor[1], floor[2] + 0.0101),
@@ -45,7 +45,8 @@ fn press(cell: &mut Cell, speed: f64) -> (Vec<f64>, f64) {
             break;
         }
     }
-    (forces, cell.pinch_pose().translation.vector.z)
+    assert!(!forces.is_empty(), "the fingers never touched the peg at {speed} m/s");
+    forces
 }
 
 #[test]
@@ -53,8 +54,8 @@ fn a_press_builds_up_over_ticks_on_the_compliant_arm_and_jumps_past_the_limit_on
     // Readings at or under 15 N before the first one over it: the ticks a policy has to stop.
     let warnings = |forces: &[f64]| forces.iter().take_while(|&&f| f <= 15.0).count();
     for (speed, least_warnings) in [(0.005, 10), (0.015, 3), (0.05, 0)] {
-        let (rigid, _) = press(&mut cell(false), speed);
-        let (compliant, _) = press(&mut cell(true), speed);
+        let rigid = press(&mut cell(false), speed);
+        let compliant = press(&mut cell(true), speed);
         println!("{:.0} mm/s: rigid {rigid:.2?}\n  compliant {compliant:.2?}", speed * 1e3);
         assert_eq!(warnings(&rigid), 0, "rigid arm at {speed} m/s: {rigid:.2?}");
         assert!(warnings(&compliant) >= least_warnings, "compliant arm at {speed} m/s: {compliant:.2?}");

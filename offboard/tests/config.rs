@@ -29,6 +29,31 @@ fn end_tick(out: &Path) -> u64 {
     record["end_tick"].as_u64().unwrap()
 }
 
+/// Writes each `(name, text)` case to `dir/NAME.toml`, and adds a path that does not exist.
+fn case_files(dir: &Path, cases: &[(&str, &str)]) -> Vec<(String, PathBuf)> {
+    let mut files: Vec<(String, PathBuf)> = cases
+        .iter()
+        .map(|(name, text)| {
+            let file = dir.join(format!("{name}.toml"));
+            std::fs::write(&file, text).unwrap();
+            (name.to_string(), file)
+        })
+        .collect();
+    files.push(("missing".into(), dir.join("no-such-file.toml")));
+    files
+}
+
+/// `peg run` with `flag FILE` fails naming the file, without a panic and before any episode.
+fn assert_refused(dir: &Path, name: &str, flag: &str, file: &Path) {
+    let out = dir.join(format!("out-{name}"));
+    let ran = run(&out, &[flag, file.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&ran.stderr);
+    assert!(!ran.status.success(), "{name}: accepted");
+    assert!(stderr.contains(file.to_str().unwrap()), "{name}: the error does not name the file: {stderr}");
+    assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    assert!(!out.join("episodes.jsonl").exists(), "{name}: episodes ran");
+}
+
 #[test]
 fn the_written_defaults_run_and_a_files_values_reach_the_controller() {
     let dir = scratch("defaults");
@@ -66,24 +91,10 @@ fn a_bad_configuration_is_refused_naming_the_file_before_anything_runs() {
         ("not-toml", "\u{0}\u{1}garbage ==\n"),
         ("empty-workspace", "[ik.workspace]\nmin = [0.5, 0.0, 0.1]\nmax = [0.5, 0.4, 0.5]\n"),
     ];
-    let mut files: Vec<(String, PathBuf)> = cases
-        .iter()
-        .map(|(name, text)| {
-            let file = dir.join(format!("{name}.toml"));
-            std::fs::write(&file, text).unwrap();
-            (name.to_string(), file)
-        })
-        .collect();
-    files.push(("missing".into(), dir.join("no-such-file.toml")));
+    let mut files = case_files(&dir, cases);
     files.push(("a-directory".into(), dir.clone()));
     for (name, file) in files {
-        let out = dir.join(format!("out-{name}"));
-        let ran = run(&out, &["--config", file.to_str().unwrap()]);
-        let stderr = String::from_utf8_lossy(&ran.stderr);
-        assert!(!ran.status.success(), "{name}: accepted");
-        assert!(stderr.contains(file.to_str().unwrap()), "{name}: the error does not name the file: {stderr}");
-        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
-        assert!(!out.join("episodes.jsonl").exists(), "{name}: episodes ran");
+        assert_refused(&dir, &name, "--config", &file);
         let checked = peg(&["config", "--check", file.to_str().unwrap()]);
         assert!(!checked.status.success(), "{name}: peg config --check accepted it");
     }
@@ -126,22 +137,7 @@ fn a_bad_cell_configuration_is_refused_naming_the_file_before_anything_runs() {
         ("short-array", "[arm.compliance]\ninertia = [1, 1]\n"),
         ("tick-mismatch", "[physics]\ndt = 0.002\n"),
     ];
-    let mut files: Vec<(String, PathBuf)> = cases
-        .iter()
-        .map(|(name, text)| {
-            let file = dir.join(format!("{name}.toml"));
-            std::fs::write(&file, text).unwrap();
-            (name.to_string(), file)
-        })
-        .collect();
-    files.push(("missing".into(), dir.join("no-such-file.toml")));
-    for (name, file) in files {
-        let out = dir.join(format!("out-{name}"));
-        let ran = run(&out, &["--cell-config", file.to_str().unwrap()]);
-        let stderr = String::from_utf8_lossy(&ran.stderr);
-        assert!(!ran.status.success(), "{name}: accepted");
-        assert!(stderr.contains(file.to_str().unwrap()), "{name}: the error does not name the file: {stderr}");
-        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
-        assert!(!out.join("episodes.jsonl").exists(), "{name}: episodes ran");
+    for (name, file) in case_files(&dir, cases) {
+        assert_refused(&dir, &name, "--cell-config", &file);
     }
 }

@@ -45,6 +45,11 @@ class PegInsertionEnv(gymnasium.Env):
     (Gymnasium's ``np_random``), from which every episode's cell seed is drawn;
     ``options={"orientation": "right"}`` (or ``"wrong"``, ``"random"``) picks the tip's start.
 
+    ``controller_config`` and ``cell_config`` name TOML files with the controller's limits and
+    thresholds (``peg config --default`` writes one) and the simulated cell's physics, layout,
+    arm, gripper, sensor and peg (missing keys take their defaults); a bad file raises
+    ``ValueError`` naming it.
+
     ``render_mode="rgb_array"``: :meth:`render` returns the project's 2-D drawing of the cell
     (top and side views), 520 × 1000 × 3 ``uint8``.
     """
@@ -57,6 +62,7 @@ class PegInsertionEnv(gymnasium.Env):
         stack: bool = True,
         render_mode: str | None = None,
         controller_config: str | None = None,
+        cell_config: str | None = None,
     ) -> None:
         if task != "shaped" and task not in _core.TASKS:
             raise ValueError(f"task must be one of {list(_core.TASKS) + ['shaped']}, not {task!r}")
@@ -66,7 +72,7 @@ class PegInsertionEnv(gymnasium.Env):
         self.stack = bool(stack)
         self.render_mode = render_mode
         self._reward_index = None if task == "shaped" else _core.TASKS.index(task)
-        self._cell = _core.Cell(controller_config)
+        self._cell = _core.Cell(controller_config, cell_config)
         width = _core.STACKED if self.stack else _core.FEATURES
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(width,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(_core.ACTION_WIDTH,), dtype=np.float32)

@@ -20,6 +20,7 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use rt_controller::ControllerConfig;
+use sim_target::CellConfig;
 
 create_exception!(_core, PegCellError, PyRuntimeError, "The cell could not do what was asked.");
 
@@ -91,15 +92,22 @@ impl Cell {
 
 #[pymethods]
 impl Cell {
-    /// A cell with the default configuration, or the controller's limits, thresholds and
-    /// deadlines from a TOML file (`peg config --default` writes one).
+    /// A cell with the default configuration, or with the controller's limits, thresholds and
+    /// deadlines from a TOML file (`peg config --default` writes one), and the simulated cell's
+    /// physics, layout, arm, gripper, sensor and peg from another (missing keys take their
+    /// defaults). Both are validated before anything moves.
     #[new]
-    #[pyo3(signature = (controller_config=None))]
-    fn new(controller_config: Option<PathBuf>) -> PyResult<Self> {
-        let controller = ControllerConfig::from_file_or_default(controller_config.as_deref())
-            .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    #[pyo3(signature = (controller_config=None, cell_config=None))]
+    fn new(controller_config: Option<PathBuf>, cell_config: Option<PathBuf>) -> PyResult<Self> {
+        let bad_file = |e: &dyn std::fmt::Display| PyValueError::new_err(e.to_string());
+        let controller =
+            ControllerConfig::from_file_or_default(controller_config.as_deref()).map_err(|e| bad_file(&e))?;
+        let cell = match cell_config {
+            Some(path) => CellConfig::from_file(&path).map_err(|e| bad_file(&e))?,
+            None => CellConfig::default(),
+        };
         let episode_ticks = controller.episode_ticks;
-        let config = RigConfig { controller, ..RigConfig::default() };
+        let config = RigConfig { controller, cell, ..RigConfig::default() };
         let env = Env::new(&config).map_err(to_python)?;
         Ok(Self { env: Mutex::new(env), episode_ticks })
     }

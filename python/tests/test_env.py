@@ -1,6 +1,8 @@
 """The Gymnasium environment: Gymnasium's own checker, seeding, vector environments, refusals,
 rewards, episode ends, rendering, and a short Stable-Baselines3 SAC run."""
 
+from pathlib import Path
+
 import gymnasium
 import numpy as np
 import pytest
@@ -116,6 +118,40 @@ def test_bad_input_raises_clear_exceptions():
         peg_cell.PegInsertionEnv(controller_config="/nonexistent/controller.toml")
     with pytest.raises(OverflowError):
         env._cell.reset(-1, "random")
+
+
+def test_cell_config_reaches_the_cell(tmp_path):
+    rigid = peg_cell.PegInsertionEnv(stack=False)
+    first, _ = rigid.reset(seed=7)
+    # A start posture with the last wrist joint turned 0.05 rad: the first observation's joint
+    # positions (features 0-6, rad) must show it, and only it.
+    posture = first[:7].astype(np.float64)
+    posture[6] += 0.05
+    turned = tmp_path / "turned.toml"
+    turned.write_text("[arm]\nstart_posture = [" + ", ".join(repr(float(q)) for q in posture) + "]\n")
+    obs, _ = peg_cell.PegInsertionEnv(stack=False, cell_config=str(turned)).reset(seed=7)
+    assert abs(obs[6] - first[6] - 0.05) < 1e-4
+    assert np.allclose(obs[:6], first[:6], atol=1e-5)
+    # The project's compliant arm: the same seeded actions move it almost, but not exactly, as the
+    # rigid arm (its joints yield to the wrist's load).
+    compliant_toml = Path(__file__).parents[2] / "docs/learning/compliance/compliant-arm.toml"
+    compliant = peg_cell.PegInsertionEnv(stack=False, cell_config=str(compliant_toml))
+    obs_rigid, _ = rollout(rigid, seed=8, steps=30)
+    obs_compliant, _ = rollout(compliant, seed=8, steps=30)
+    assert obs_rigid.shape == obs_compliant.shape
+    assert not np.array_equal(obs_rigid[:, :7], obs_compliant[:, :7])
+    assert np.allclose(obs_rigid[:, :7], obs_compliant[:, :7], atol=0.01)
+    # Bad files are refused, named.
+    with pytest.raises(ValueError, match="nonexistent"):
+        peg_cell.PegInsertionEnv(cell_config="/nonexistent/cell.toml")
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[arm]\nstiffness = 3\n")
+    with pytest.raises(ValueError, match="unknown.toml"):
+        peg_cell.PegInsertionEnv(cell_config=str(unknown))
+    negative = tmp_path / "negative.toml"
+    negative.write_text("[peg]\ndensity = -1.0\n")
+    with pytest.raises(ValueError, match="density"):
+        peg_cell.PegInsertionEnv(cell_config=str(negative))
 
 
 def test_render_returns_the_drawing():

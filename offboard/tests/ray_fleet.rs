@@ -91,10 +91,16 @@ fn ray_restarts_a_killed_cell_and_the_run_loses_no_completed_episode() {
         assert_eq!(of(episode), tick, "episode {episode} ended at tick {tick} on its cell");
     }
     // At most one episode, the one the kill cut, ended nowhere: it is kept as far as it went.
+    // That is anything from nothing (killed between its start and its second observation) to
+    // all of it (killed after the cell sent its last observation and before it sent, and
+    // logged, the episode's end); what was kept does not end in a terminal state.
     let cut: Vec<u64> = (1..=EPISODES as u64).filter(|e| !ended.iter().any(|(d, _)| d == e)).collect();
     assert!(cut.len() <= 1, "episodes {cut:?} have no end");
     for episode in cut {
-        assert!((1..TICKS).contains(&of(episode)), "the cut episode {episode} has {} transitions", of(episode));
+        assert!(of(episode) <= TICKS, "the cut episode {episode} has {} transitions", of(episode));
+        if let Some(last) = transitions.iter().rfind(|t| t.episode == episode) {
+            assert!(last.last && !last.terminal, "the cut episode {episode} ends, but not in a terminal state");
+        }
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }

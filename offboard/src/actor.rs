@@ -18,7 +18,7 @@ use rand::rngs::SmallRng;
 
 use crate::features::{FeatureFrame, ObservationStack, from_box};
 use crate::policy::{Policy, Step};
-use crate::rewards::shaped;
+use crate::rewards::{TASKS, shaped};
 
 /// One step as the actor chose it.
 #[derive(Debug, Clone, PartialEq)]
@@ -128,6 +128,16 @@ impl Policy for LearnedPolicy {
 /// is; running out of ticks, a stop request, the watchdog and bus faults only cut it short.
 pub fn is_terminal(reason: EndReason) -> bool {
     matches!(reason, EndReason::WrenchLimit)
+}
+
+/// A transition scored with every task's reward, as `peg collect` and SAC-X runs log them,
+/// scored instead with the shaped reward they make, for MPO. One scored otherwise is returned
+/// as it is, for replay to refuse with the widths it expected.
+pub fn shaped_transition(mut transition: Transition) -> Transition {
+    if let Ok(rewards) = <[f32; TASKS]>::try_from(transition.rewards.as_slice()) {
+        transition.rewards = vec![shaped(&rewards.map(f64::from)) as f32];
+    }
+    transition
 }
 
 /// The transitions of a recorded episode (its `steps`, and how it `end`ed: `None` for one whose

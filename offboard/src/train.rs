@@ -37,7 +37,7 @@ use learner::scheduler::{Scheduler, SchedulerConfig};
 use learner::{ActMode, Agent, LearnerConfig, PolicySnapshot};
 
 use crate::Error;
-use crate::actor::{ActedStep, ActorShared, LearnedPolicy, transitions};
+use crate::actor::{ActedStep, ActorShared, LearnedPolicy, shaped_transition, transitions};
 use crate::checkpoint;
 use crate::collect::noisy_expert_episodes;
 use crate::features::FeatureFrame;
@@ -139,7 +139,8 @@ pub struct TrainConfig {
     pub seed_expert_episodes: u32,
     /// Standard deviation of the seeding expert's Gaussian noise, in the network's action box.
     pub expert_noise: f32,
-    /// Run directories whose replays a fresh agent starts from, in this order ("reloaded data").
+    /// Run directories whose replays a fresh agent starts from, in this order ("reloaded data");
+    /// for MPO, each transition's seven rewards become the shaped reward.
     pub reload_replay: Vec<PathBuf>,
     /// Cells served by `peg cell`, each driven by an actor of its own beside the local ones.
     pub cells: Vec<CellAddress>,
@@ -471,7 +472,7 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     let reloaded = config.reload_replay.iter().filter(|_| !config.resume).map(|dir| ReplayLog::read(&run_paths(dir).2));
     for log in reloaded.collect::<Result<Vec<_>, _>>()? {
         for t in log.transitions {
-            replay.insert(t)?;
+            replay.insert(if shaped_only { shaped_transition(t) } else { t })?;
         }
     }
     // Metrics rows past the checkpoint belong to episodes that will be run again.

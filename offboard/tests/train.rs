@@ -203,6 +203,25 @@ fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_other_runs_replays() 
     assert_eq!(twice[..seeded.len()], seeded[..], "the first data set comes first");
     assert_eq!(twice[seeded.len()..][..reloaded.len()], reloaded[..], "then the second");
 
+    // MPO reloads the same data scored with the shaped reward: the mean of the seven.
+    let shaped = scratch("reloaded-mpo");
+    let status = peg(&[&short[..], &["--algo", "mpo", "--reload-replay", first.to_str().unwrap()]].concat(), &shaped)
+        .status()
+        .unwrap();
+    assert!(status.success(), "{status}");
+    let scored = ReplayLog::open(&shaped.join("replay.log")).unwrap().1.transitions;
+    assert_eq!(scored.len(), seeded.len() + own);
+    for (mpo, sacx) in scored.iter().zip(&seeded) {
+        let mean = sacx.rewards.iter().sum::<f32>() / 7.0;
+        assert!(
+            mpo.rewards.len() == 1 && (mpo.rewards[0] - mean).abs() < 1e-6,
+            "{:?} from {:?}",
+            mpo.rewards,
+            sacx.rewards
+        );
+        assert_eq!((&mpo.observation, &mpo.action, mpo.terminal), (&sacx.observation, &sacx.action, sacx.terminal));
+    }
+
     // A data set that cannot be read stops the run before any of the others goes in.
     let fourth = scratch("reloaded-bad");
     let missing = first.join("no-such-run");
@@ -212,7 +231,7 @@ fn expert_episodes_seed_the_replay_and_a_fresh_run_reloads_other_runs_replays() 
     assert!(String::from_utf8_lossy(&output.stderr).contains("no-such-run"), "{output:?}");
     let log = fourth.join("replay.log");
     assert!(!log.exists() || ReplayLog::read(&log).unwrap().transitions.is_empty(), "the first data set went in");
-    for dir in [first, second, third, fourth] {
+    for dir in [first, second, third, fourth, shaped] {
         let _ = std::fs::remove_dir_all(dir);
     }
 }

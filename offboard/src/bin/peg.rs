@@ -267,7 +267,7 @@ struct TrainArgs {
     #[arg(long, default_value_t = 0.02)]
     expert_noise: f32,
     /// Start from the replay of an earlier run directory ("reloaded data"); repeat it to start
-    /// from several, read in the order given.
+    /// from several, read in the order given. MPO learns from their shaped reward.
     #[arg(long)]
     reload_replay: Vec<PathBuf>,
     /// Transitions in replay before updates start (default: the learner's, 2000).

@@ -37,6 +37,8 @@ pub mod train;
 #[cfg(feature = "learning")]
 pub mod updates;
 #[cfg(feature = "learning")]
+pub mod values;
+#[cfg(feature = "learning")]
 pub mod viewer;
 
 pub use error::Error;

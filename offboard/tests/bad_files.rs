@@ -171,6 +171,15 @@ fn every_file_peg_reads_is_refused_when_damaged_naming_it_and_left_as_it_was() {
         let args = ["train", "--episodes", "1", "--reload-replay", s(&run), "--out", s(&fresh)];
         rows.refuses("peg train --reload-replay (replay log)", &args, &run, &run.join("replay.log"), damage);
     }
+    // A run's checkpoint and replay log, valued.
+    let (agent, log, csv) = (run.join("agent.ckpt"), run.join("replay.log"), dir.join("values.csv"));
+    let values = ["values", "--checkpoint", s(&agent), "--replay", s(&log), "--out", s(&csv)];
+    for damage in [None, Some(DIRECTORY), Some(EMPTY), Some(WRONG_MAGIC)] {
+        rows.refuses("peg values --replay (replay log)", &values, &run, &log, damage);
+    }
+    for damage in [None, Some(EMPTY), Some(WRONG_MAGIC)] {
+        rows.refuses("peg values --checkpoint (agent checkpoint)", &values, &run, &agent, damage);
+    }
     // The run's own files, resumed.
     let resume = ["train", "--resume", "--episodes", "2", "--episode-ticks", "40", "--out", s(&run)];
     for damage in [None, Some(EMPTY), Some(TRUNCATED), Some(WRONG_MAGIC), Some(FLIPPED_BIT)] {

@@ -117,6 +117,36 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
         assert!(status.success(), "{algo} eval of the policy file: {status}");
         let episodes = |dir: &Path| std::fs::read_to_string(dir.join("episodes.jsonl")).unwrap();
         assert_eq!(episodes(&from_policy), episodes(&eval_out), "{algo}: the policy file acts differently");
+
+        // `peg values` gives every logged transition the critic's values, beside its rewards.
+        let values = out.join("values.csv");
+        let output = Command::new(env!("CARGO_BIN_EXE_peg"))
+            .args(["values", "--checkpoint"])
+            .arg(out.join("agent.ckpt"))
+            .arg("--replay")
+            .arg(out.join("replay.log"))
+            .arg("--out")
+            .arg(&values)
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "{algo} values: {}", String::from_utf8_lossy(&output.stderr));
+        let printed = String::from_utf8_lossy(&output.stdout);
+        assert!(printed.starts_with(&format!("{} transitions;", transitions.len())), "{algo}: {printed}");
+        let csv = std::fs::read_to_string(&values).unwrap();
+        let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+        assert_eq!(rows.len(), transitions.len(), "{algo}: one row per transition");
+        let tasks = agent.config().tasks;
+        for (row, t) in rows.iter().zip(&transitions) {
+            assert_eq!(row.len(), 5 + 2 * tasks, "{algo}: {row:?}");
+            assert_eq!(row[1], t.episode.to_string());
+            assert_eq!(t.last, row[3] == "1", "{algo}: an episode's last step has 1 step left: {row:?}");
+            let rewards: Vec<f32> = row[5 + tasks..].iter().map(|v| v.parse().unwrap()).collect();
+            assert!(rewards.iter().zip(&t.rewards).all(|(a, b)| (a - b).abs() < 1e-4), "{algo}: {row:?}");
+        }
+        let first = &transitions[0];
+        let q = agent.q_values(&first.observation, &first.action).unwrap();
+        let written: Vec<f32> = rows[0][5..5 + tasks].iter().map(|v| v.parse().unwrap()).collect();
+        assert!(q.iter().zip(&written).all(|(a, b)| (a - b).abs() < 1e-3), "{algo}: {q:?} written as {written:?}");
         std::fs::remove_dir_all(&out).unwrap();
     }
 }

@@ -355,6 +355,24 @@ impl<B: TrainBackend> Agent<B> {
         }
     }
 
+    /// Every task's value under the online critic for `actions` (row-major `[rows][action]`)
+    /// taken at `states` (`[rows][observation]`): `[rows][tasks]`, for reading what the critic
+    /// learned.
+    pub fn q_values(&self, states: &[f32], actions: &[f32]) -> Result<Vec<f32>, Error> {
+        let Dims { observation, action } = self.dims;
+        let rows = states.len() / observation.max(1);
+        if states.len() != rows * observation || actions.len() != rows * action {
+            return Err(Error::Input(format!(
+                "{} state values and {} action values are not whole rows of {observation} and {action}",
+                states.len(),
+                actions.len()
+            )));
+        }
+        let x = tensor::<Inner<B>, 2>(states.to_vec(), [rows, observation], &self.device);
+        let a = tensor::<Inner<B>, 2>(actions.to_vec(), [rows, action], &self.device);
+        Ok(host(self.critic.valid().forward(x, a)))
+    }
+
     /// The decoupled KLs of the online policy from the target policy at `states` (row-major
     /// `[rows][observation]`): categorical per task, mean and std per action dimension.
     pub fn kl_from_target(&self, states: &[f32]) -> [Vec<f64>; 3] {

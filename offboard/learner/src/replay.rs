@@ -196,15 +196,20 @@ impl Replay {
         self.transitions().chain(open.into_iter().flat_map(|(_, steps)| steps.iter().cloned()))
     }
 
-    /// Whether a segment of `length` steps can start at `start`: all in one episode.
-    fn segment_fits(&self, start: usize, length: usize) -> bool {
-        let end = start + length - 1;
-        if end >= self.steps.len() {
-            return false;
-        }
-        let episode = self.steps[start].episode;
-        // Within one episode only the last step is marked `last`.
-        self.steps[end].episode == episode && !self.steps.range(start..end).any(|s| s.last)
+    /// Where the segment of `length` steps drawn at `start` begins: at `start` if the steps
+    /// from there lie in one episode; moved back to end on its episode's last step if they would
+    /// run past it; `None` if that episode holds fewer than `length` steps. Moving it back, not
+    /// refusing it, is what lets an episode's last step, the only one that can be terminal, be
+    /// trained on as often as its others: refused, it would be in one segment where a middle
+    /// step is in `length`. (The three steps before it are in up to `2 length − 1`.)
+    fn segment_at(&self, start: usize, length: usize) -> Option<usize> {
+        let reach = (start + length).min(self.steps.len());
+        // Within one episode only the last step is marked `last`; the store ends on one.
+        let end = (start..reach).find(|&i| self.steps[i].last).unwrap_or(start + length - 1);
+        let begin = (end + 1).checked_sub(length)?;
+        let episode = self.steps.get(end)?.episode;
+        let one_episode = self.steps[begin].episode == episode && !self.steps.range(begin..end).any(|s| s.last);
+        one_episode.then_some(begin)
     }
 
     /// `segments` segments of `length` consecutive steps, uniformly over the valid starts, or
@@ -215,11 +220,11 @@ impl Replay {
             return None;
         }
         let mut starts = Vec::with_capacity(segments);
-        // Rejection sampling: almost every start fits when episodes are longer than segments.
+        // Every step is drawn alike; almost every draw gives a segment when episodes are longer
+        // than segments.
         let mut tries = 0;
         while starts.len() < segments {
-            let start = rng.random_range(0..=self.steps.len() - length);
-            if self.segment_fits(start, length) {
+            if let Some(start) = self.segment_at(rng.random_range(0..self.steps.len()), length) {
                 starts.push(start);
             }
             tries += 1;
@@ -301,6 +306,47 @@ mod tests {
         let mut expected: Vec<Transition> = (0..5).map(|t| step(10, t, 5)).collect();
         expected.extend((0..7).map(|t| step(11, t, 7)));
         assert_eq!(round_trip, expected);
+    }
+
+    #[test]
+    fn an_episodes_last_step_is_trained_on_as_often_as_a_middle_one() {
+        let mut replay = Replay::new(1000);
+        for episode in 0..4 {
+            for t in 0..12 {
+                replay.push(step(episode, t, 12));
+            }
+        }
+        // How often each step of an episode is in a sampled segment of 4.
+        let mut drawn = [0usize; 12];
+        let (mut terminal, mut steps) = (0, 0);
+        let mut rng = SmallRng::seed_from_u64(3);
+        for _ in 0..20_000 {
+            let batch = replay.sample(8, 4, &mut rng).unwrap();
+            terminal += batch.terminal.iter().filter(|&&t| t).count();
+            steps += batch.terminal.len();
+            for s in 0..8 {
+                let first = batch.actions[s * 4] as usize;
+                assert!(first + 4 <= 12, "a segment from step {first} runs past its episode");
+                drawn[first..first + 4].iter_mut().for_each(|n| *n += 1);
+            }
+        }
+        let middle = drawn[3..8].iter().sum::<usize>() as f64 / 5.0;
+        let share = |t: usize| drawn[t] as f64 / middle;
+        // In 4 segments of the 12 drawn per episode for a middle step, 4 for the last (refused
+        // at the end, it would be 1), 5, 6 and 7 for the three before it, 1, 2 and 3 for the
+        // first three.
+        for (t, expected) in [(11, 1.0), (10, 1.25), (9, 1.5), (8, 1.75), (0, 0.25), (1, 0.5), (2, 0.75)] {
+            assert!(
+                (share(t) - expected).abs() < 0.05,
+                "step {t} drawn {:.3} times as often as a middle one",
+                share(t)
+            );
+        }
+        // Half the episodes end terminal: their last step is 4 of each 48 drawn from them.
+        assert!(
+            (terminal as f64 / steps as f64 - 1.0 / 24.0).abs() < 0.003,
+            "{terminal} of {steps} drawn are terminal"
+        );
     }
 
     #[test]

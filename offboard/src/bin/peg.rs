@@ -76,6 +76,22 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Value a replay log's transitions with a checkpoint's critic, to a CSV file, and summarise
+    /// them by how many steps were left before each episode's end.
+    Values {
+        /// An agent checkpoint (`agent.ckpt` of a `peg train` run).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// A replay log: a run's `replay.log`, or one that `peg collect` wrote.
+        #[arg(long)]
+        replay: PathBuf,
+        /// Leave out the log's first N transitions (say, the data a run reloaded).
+        #[arg(long, default_value_t = 0)]
+        skip: usize,
+        /// The CSV file to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The controller's configuration: write the defaults, or check a file.
     Config {
         /// Print every key with its default value (TOML, for `--config`).
@@ -369,6 +385,12 @@ fn main() -> ExitCode {
             let size = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
             println!("wrote {} ({size} bytes; the policy after {} updates)", out.display(), policy.updates);
         }),
+        Command::Values { checkpoint, replay, skip, out } => {
+            offboard::values::critic_values(&checkpoint, &replay, skip, &out).map(|summary| {
+                print!("{summary}");
+                println!("wrote {}", out.display());
+            })
+        }
         Command::Config { default: _, check } => config(check),
     };
     match result {

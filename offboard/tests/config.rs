@@ -1,6 +1,6 @@
 //! `peg config` and `--config FILE`: the defaults written out run as they are, a file's values
 //! reach the controller, and a bad file is refused, naming it, before anything moves. The same
-//! for the cell's `--cell-config FILE`.
+//! for the cell's `--cell-config FILE`. And `peg config`'s output into a pipe whose reader is gone.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -77,6 +77,15 @@ fn the_written_defaults_run_and_a_files_values_reach_the_controller() {
     let ran = run(&out, &["--config", file.to_str().unwrap(), "--episode-ticks", "12"]);
     assert!(ran.status.success(), "{}", String::from_utf8_lossy(&ran.stderr));
     assert_eq!(end_tick(&out), 12);
+}
+
+#[test]
+fn a_reader_gone_from_standard_output_ends_peg_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let output = Command::new(env!("CARGO_BIN_EXE_peg")).args(["config", "--default"]).stdout(writer).output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success() && stderr.is_empty(), "{}: {stderr}", output.status);
 }
 
 #[test]

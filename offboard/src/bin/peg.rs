@@ -22,6 +22,29 @@ use offboard::rig::{Clock, LinkKind, PolicyFactory, RigConfig, run_episodes};
 use offboard::secure_link::LinkKey;
 use offboard::viewer::RerunWriter;
 
+/// `println!`, except that a reader gone from standard output (`peg values … | head`) ends the
+/// program quietly, its work done, instead of panicking; any other failure to write is reported.
+macro_rules! outln {
+    ($($arg:tt)*) => { write_stdout(format_args!("{}\n", format_args!($($arg)*))) };
+}
+
+/// `print!`, as [`outln!`].
+macro_rules! out {
+    ($($arg:tt)*) => { write_stdout(format_args!($($arg)*)) };
+}
+
+fn write_stdout(text: std::fmt::Arguments) {
+    let mut stdout = std::io::stdout().lock();
+    match stdout.write_fmt(text).and_then(|()| stdout.flush()) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(0),
+        Err(e) => {
+            eprintln!("peg: standard output: {e}");
+            std::process::exit(1);
+        }
+    }
+}
+
 /// mimalloc, not glibc's malloc: with a thread per cell, learner and reporter, glibc's per-thread
 /// arenas fragmented under the cell's per-episode churn, and the soak benchmark (which runs on
 /// this allocator too) saw resident memory creep up with the live heap flat.
@@ -371,24 +394,24 @@ fn main() -> ExitCode {
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
         Command::Cell(args) => cell(args),
-        Command::Keygen { out } => LinkKey::generate(&out).map(|_| println!("wrote {}", out.display())),
+        Command::Keygen { out } => LinkKey::generate(&out).map(|_| outln!("wrote {}", out.display())),
         Command::Collect(args) => collect(args),
         Command::Plot { run } => offboard::plots::plot_run(&run).map(|paths| {
             for p in paths {
-                println!("{}", p.display());
+                outln!("{}", p.display());
             }
         }),
         Command::Replay { file } => offboard::recording::replay(&file).map(|report| {
-            println!("{report}");
+            outln!("{report}");
         }),
         Command::Export { checkpoint, out } => offboard::checkpoint::export_policy(&checkpoint, &out).map(|policy| {
             let size = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
-            println!("wrote {} ({size} bytes; the policy after {} updates)", out.display(), policy.updates);
+            outln!("wrote {} ({size} bytes; the policy after {} updates)", out.display(), policy.updates);
         }),
         Command::Values { checkpoint, replay, skip, out } => {
             offboard::values::critic_values(&checkpoint, &replay, skip, &out).map(|summary| {
-                print!("{summary}");
-                println!("wrote {}", out.display());
+                out!("{summary}");
+                outln!("wrote {}", out.display());
             })
         }
         Command::Config { default: _, check } => config(check),
@@ -481,11 +504,11 @@ fn run(args: RunArgs) -> Result<(), Error> {
     if let Some(writer) = rerun {
         let path = writer.path().to_owned();
         writer.finish()?;
-        println!("wrote {}", path.display());
+        outln!("wrote {}", path.display());
     }
-    println!("{}", summary.table());
+    outln!("{}", summary.table());
     if let Some(t) = timing {
-        println!(
+        outln!(
             "  real time: {} ticks, {} overruns; after the deadline, woke p50 {} / p99 {} / max {} µs, \
              done p50 {} / p99 {} / max {} µs",
             t.ticks,
@@ -498,14 +521,14 @@ fn run(args: RunArgs) -> Result<(), Error> {
             t.completion_us.max
         );
     }
-    println!("wrote {}", args.out.join("summary.json").display());
+    outln!("wrote {}", args.out.join("summary.json").display());
     Ok(())
 }
 
 /// Prints the defaults, or the configuration `check` gives once validated.
 fn config(check: Option<PathBuf>) -> Result<(), Error> {
     let config = ControllerConfig::from_file_or_default(check.as_deref())?;
-    print!("{}", config.to_toml());
+    out!("{}", config.to_toml());
     Ok(())
 }
 
@@ -571,7 +594,7 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     if let Err(e) = offboard::plots::plot_run(&config.out) {
         eprintln!("peg: no plots: {e}");
     }
-    println!(
+    outln!(
         "trained {} episodes: {} updates, {} transitions in replay; run in {}",
         summary.episodes,
         summary.updates,
@@ -603,7 +626,7 @@ fn cell(args: CellArgs) -> Result<(), Error> {
     let listener = TcpListener::bind(&addresses[..]).map_err(cannot)?;
     let bound = listener.local_addr()?;
     // The first line of standard output says where the cell is, for launchers to read.
-    println!("listening on {bound}");
+    outln!("listening on {bound}");
     std::io::stdout().flush()?;
     offboard::remote::serve(&config, &listener, key.as_ref(), |line| eprintln!("peg cell {bound}: {line}"))
 }
@@ -630,8 +653,8 @@ fn collect(args: CollectArgs) -> Result<(), Error> {
         bar.set_message(format!("{successes} successes"));
     })?;
     bar.finish();
-    print!("{}", summary.table());
-    println!("wrote {}", config.out.join("replay.log").display());
+    out!("{}", summary.table());
+    outln!("wrote {}", config.out.join("replay.log").display());
     Ok(())
 }
 
@@ -652,13 +675,14 @@ fn eval(args: EvalArgs) -> Result<(), Error> {
         progress.inc(1);
     })?;
     bar.finish_and_clear();
-    println!("{}", evaluation.summary.table());
-    println!(
+    outln!("{}", evaluation.summary.table());
+    outln!(
         "  flips by drop             {:>10}\n  flips by poke             {:>10}",
-        evaluation.flips.drops, evaluation.flips.pokes
+        evaluation.flips.drops,
+        evaluation.flips.pokes
     );
     if let Some(path) = &config.rerun {
-        println!("wrote {}", path.display());
+        outln!("wrote {}", path.display());
     }
     Ok(())
 }

@@ -213,7 +213,7 @@ impl Replay {
     }
 
     /// `segments` segments of `length` consecutive steps, each from a step drawn uniformly
-    /// ([`Self::segment_at`] places it), or `None` while no segment of that length fits.
+    /// (`segment_at` places it), or `None` while no segment of that length fits.
     pub fn sample(&self, segments: usize, length: usize, rng: &mut impl Rng) -> Option<SegmentBatch> {
         let length = length.max(1);
         if self.steps.len() < length {

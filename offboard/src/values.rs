@@ -71,7 +71,13 @@ pub fn critic_values(checkpoint: &Path, replay: &Path, skip: usize, out: &Path) 
         n => return Err(Error::Usage(format!("{}: a critic of {n} tasks is not this cell's", checkpoint.display()))),
     };
     let transitions = ReplayLog::read(replay)?.transitions;
-    let transitions = transitions.get(skip..).unwrap_or_default();
+    let Some(transitions) = transitions.get(skip..).filter(|t| !t.is_empty()) else {
+        return Err(Error::Usage(format!(
+            "{}: --skip {skip} leaves none of its {} transitions",
+            replay.display(),
+            transitions.len()
+        )));
+    };
     if let Some(t) = transitions.iter().find(|t| t.rewards.len() != tasks) {
         return Err(Error::Usage(format!(
             "{}: episode {} is scored with {} rewards, the critic of {} with {tasks}",

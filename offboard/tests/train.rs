@@ -1,4 +1,4 @@
-//! `peg train`, `peg eval` and `peg export` end to end on the real cell: both algorithms, and a run killed with
+//! `peg train`, `peg eval`, `peg export` and `peg values` end to end on the real cell: both algorithms, and a run killed with
 //! SIGKILL that `--resume` continues from its last checkpoint with all of its replay, and a replay
 //! log that stays within twice the replay capacity.
 
@@ -120,15 +120,18 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
 
         // `peg values` gives every logged transition the critic's values, beside its rewards.
         let values = out.join("values.csv");
-        let output = Command::new(env!("CARGO_BIN_EXE_peg"))
-            .args(["values", "--checkpoint"])
-            .arg(out.join("agent.ckpt"))
-            .arg("--replay")
-            .arg(out.join("replay.log"))
-            .arg("--out")
-            .arg(&values)
-            .output()
-            .unwrap();
+        let peg_values = |skip: usize| {
+            Command::new(env!("CARGO_BIN_EXE_peg"))
+                .args(["values", "--skip", &skip.to_string(), "--checkpoint"])
+                .arg(out.join("agent.ckpt"))
+                .arg("--replay")
+                .arg(out.join("replay.log"))
+                .arg("--out")
+                .arg(&values)
+                .output()
+                .unwrap()
+        };
+        let output = peg_values(0);
         assert!(output.status.success(), "{algo} values: {}", String::from_utf8_lossy(&output.stderr));
         let printed = String::from_utf8_lossy(&output.stdout);
         assert!(printed.starts_with(&format!("{} transitions;", transitions.len())), "{algo}: {printed}");
@@ -147,6 +150,9 @@ fn both_algorithms_train_end_to_end_on_the_cell() {
         let q = agent.q_values(&first.observation, &first.action).unwrap();
         let written: Vec<f32> = rows[0][5..5 + tasks].iter().map(|v| v.parse().unwrap()).collect();
         assert!(q.iter().zip(&written).all(|(a, b)| (a - b).abs() < 1e-3), "{algo}: {q:?} written as {written:?}");
+        let skip_all = peg_values(transitions.len());
+        let stderr = String::from_utf8_lossy(&skip_all.stderr);
+        assert!(!skip_all.status.success() && stderr.contains("leaves none of its"), "{algo}: {stderr}");
         std::fs::remove_dir_all(&out).unwrap();
     }
 }

@@ -129,6 +129,11 @@ pub struct TrainConfig {
     pub orientation: OrientationRequest,
     /// Learner updates per environment step.
     pub updates_per_step: f64,
+    /// The share of each batch's segments drawn to end on a terminal step (a wrench stop) from
+    /// those in replay; 0, the paper's uniform replay, by default. A deviation from the paper
+    /// for a critic that sees stops too seldom to learn that nothing lies beyond them
+    /// (`docs/learning/critic-values/`).
+    pub terminal_share: f64,
     /// Episodes between checkpoints.
     pub checkpoint_every: u32,
     /// Updates between rows of `updates.csv`.
@@ -165,6 +170,7 @@ impl TrainConfig {
             seed: 1,
             orientation: OrientationRequest::Random,
             updates_per_step: 0.05,
+            terminal_share: 0.0,
             checkpoint_every: 10,
             update_metrics_every: 10,
             segments: 3,
@@ -421,6 +427,9 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     if !(config.updates_per_step.is_finite() && config.updates_per_step >= 0.0) {
         return Err(Error::Usage("updates per step must be a finite number ≥ 0".into()));
     }
+    if !(0.0..=1.0).contains(&config.terminal_share) {
+        return Err(Error::Usage(format!("the terminal share must lie in [0, 1], not {}", config.terminal_share)));
+    }
     let tasks = match config.algorithm {
         Algorithm::SacxRhpo => TASKS,
         Algorithm::Mpo => 1,
@@ -647,7 +656,8 @@ fn learn(
         };
         let Some(report) = report else {
             let c = agent.config();
-            let batch = files.replay.replay().sample(c.batch_segments, c.segment_length, rng);
+            let terminal = (c.batch_segments as f64 * config.terminal_share).round() as usize;
+            let batch = files.replay.replay().sample_with_terminals(c.batch_segments, terminal, c.segment_length, rng);
             replay_sampleable = batch.is_some();
             if let Some(batch) = batch {
                 let measured = agent.update(&batch)?;

@@ -299,3 +299,17 @@ fn the_replay_log_stays_within_twice_the_replay_capacity_and_holds_what_replay_h
         std::fs::remove_dir_all(dir).unwrap();
     }
 }
+
+#[test]
+fn a_terminal_share_outside_zero_to_one_is_refused_before_anything_runs() {
+    for share in ["1.5", "-0.1", "NaN"] {
+        let out = scratch(&format!("share-{share}"));
+        let output = peg(&["--episodes", "1", &format!("--terminal-share={share}")], &out).output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            !output.status.success() && stderr.contains("the terminal share must lie in [0, 1]"),
+            "{share}: {stderr}"
+        );
+        assert!(!out.exists(), "{share}: the run directory was made");
+    }
+}

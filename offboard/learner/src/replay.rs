@@ -109,12 +109,24 @@ pub struct Replay {
     open: HashMap<u64, Vec<Transition>>,
     /// Transitions ever accepted (stored or still open).
     accepted: u64,
+    /// Transitions ever dropped from the front of `steps`.
+    dropped: u64,
+    /// Where the stored terminal steps are, counted from the first transition ever stored
+    /// (`dropped` of them are gone): for drawing segments that end on one.
+    terminal_steps: VecDeque<u64>,
 }
 
 impl Replay {
     /// An empty replay holding up to `capacity` transitions (the oldest are dropped first).
     pub fn new(capacity: usize) -> Self {
-        Self { capacity: capacity.max(1), steps: VecDeque::new(), open: HashMap::new(), accepted: 0 }
+        Self {
+            capacity: capacity.max(1),
+            steps: VecDeque::new(),
+            open: HashMap::new(),
+            accepted: 0,
+            dropped: 0,
+            terminal_steps: VecDeque::new(),
+        }
     }
 
     /// The most transitions it stores.
@@ -154,10 +166,17 @@ impl Replay {
                 // Recovered from the following step; not kept twice.
                 transition.next_observation = Vec::new();
             }
+            if transition.terminal {
+                self.terminal_steps.push_back(self.dropped + self.steps.len() as u64);
+            }
             self.steps.push_back(transition);
         }
         while self.steps.len() > self.capacity {
             self.steps.pop_front();
+            self.dropped += 1;
+        }
+        while self.terminal_steps.front().is_some_and(|&at| at < self.dropped) {
+            self.terminal_steps.pop_front();
         }
     }
 
@@ -212,14 +231,41 @@ impl Replay {
         one_episode.then_some(begin)
     }
 
+    /// Terminal steps stored.
+    pub fn terminal_steps(&self) -> usize {
+        self.terminal_steps.len()
+    }
+
     /// `segments` segments of `length` consecutive steps, each from a step drawn uniformly
     /// (`segment_at` places it), or `None` while no segment of that length fits.
     pub fn sample(&self, segments: usize, length: usize, rng: &mut impl Rng) -> Option<SegmentBatch> {
+        self.sample_with_terminals(segments, 0, length, rng)
+    }
+
+    /// As [`Self::sample`], but the first `terminal_segments` of the `segments` end on a
+    /// terminal step drawn uniformly from those stored, while any is: a prioritised draw, for
+    /// a critic that would otherwise see a rare terminal step too seldom to learn that there is
+    /// nothing beyond it. Episodes shorter than `length` give none.
+    pub fn sample_with_terminals(
+        &self,
+        segments: usize,
+        terminal_segments: usize,
+        length: usize,
+        rng: &mut impl Rng,
+    ) -> Option<SegmentBatch> {
         let length = length.max(1);
         if self.steps.len() < length {
             return None;
         }
         let mut starts = Vec::with_capacity(segments);
+        if !self.terminal_steps.is_empty() {
+            for _ in 0..terminal_segments.min(segments) {
+                let at = self.terminal_steps[rng.random_range(0..self.terminal_steps.len())] - self.dropped;
+                if let Some(start) = self.segment_at(at as usize, length) {
+                    starts.push(start);
+                }
+            }
+        }
         // Every step is drawn alike; almost every draw gives a segment when episodes are longer
         // than segments.
         let mut tries = 0;
@@ -347,6 +393,38 @@ mod tests {
             (terminal as f64 / steps as f64 - 1.0 / 24.0).abs() < 0.003,
             "{terminal} of {steps} drawn are terminal"
         );
+    }
+
+    #[test]
+    fn a_share_of_the_segments_end_on_terminal_steps_while_replay_holds_any() {
+        // Room for 40 transitions: of the 49 pushed, the first 9 go, episode 2's first 8 among
+        // them.
+        let mut replay = Replay::new(40);
+        let mut rng = SmallRng::seed_from_u64(4);
+        replay.push(step(1, 0, 1));
+        let batch = replay.sample_with_terminals(4, 2, 1, &mut rng).unwrap();
+        assert_eq!(batch.terminal, [false; 4], "no terminal step stored: all drawn alike");
+        for episode in 2..6 {
+            for t in 0..12 {
+                replay.push(step(episode, t, 12));
+            }
+        }
+        // Episodes 2 and 4 end terminal; episode 2 lost its first steps to the capacity but still
+        // holds one segment of 4 ending on its terminal step.
+        assert_eq!(replay.terminal_steps(), 2);
+        let mut ends = [0usize; 6];
+        for _ in 0..500 {
+            let batch = replay.sample_with_terminals(8, 3, 4, &mut rng).unwrap();
+            for s in 0..3 {
+                assert!(batch.terminal[s * 4 + 3], "segment {s} does not end on a terminal step");
+                ends[batch.states[s * 5 * 2] as usize] += 1;
+            }
+        }
+        assert!(ends[2] > 600 && ends[4] > 600, "both terminal steps are drawn: {ends:?}");
+        for _ in 0..8 {
+            replay.push(step(7, 0, 1));
+        }
+        assert_eq!(replay.terminal_steps(), 1, "the dropped episode's terminal step is forgotten");
     }
 
     #[test]

@@ -293,6 +293,11 @@ struct TrainArgs {
     /// Learner updates per environment step (actors wait for the learner to keep it).
     #[arg(long, default_value_t = 0.05)]
     updates_per_step: f64,
+    /// The share of each batch's segments drawn to end on a terminal step (a wrench stop),
+    /// in [0, 1]; 0 (the default, the paper's) draws every segment alike. Give it again with
+    /// --resume.
+    #[arg(long, default_value_t = 0.0)]
+    terminal_share: f64,
     /// Episodes between checkpoints.
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u32,
@@ -552,6 +557,7 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     config.orientation = args.episode.orientation.into();
     config.rig = args.episode.rig()?;
     config.updates_per_step = args.updates_per_step;
+    config.terminal_share = args.terminal_share;
     config.checkpoint_every = args.checkpoint_every;
     config.update_metrics_every = args.update_metrics_every;
     config.seed_expert_episodes = args.seed_expert_episodes;

@@ -633,7 +633,6 @@ fn cell(args: CellArgs) -> Result<(), Error> {
     let bound = listener.local_addr()?;
     // The first line of standard output says where the cell is, for launchers to read.
     outln!("listening on {bound}");
-    std::io::stdout().flush()?;
     offboard::remote::serve(&config, &listener, key.as_ref(), |line| eprintln!("peg cell {bound}: {line}"))
 }
 

@@ -8,6 +8,7 @@
 //! lost cell), `open` for one the log ends inside. The summary compares the mean values of
 //! terminal and other episodes by how many steps were left before their end: a critic that
 //! learned what a terminal stop costs values the last steps before one far below the rest.
+//! The `episode` column is replay's episode id, whose high 32 bits count the run's resumes.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};

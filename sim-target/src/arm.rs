@@ -269,15 +269,31 @@ impl JointDrives {
         }
     }
 
+    /// The velocity joint `j` is driven towards, rad/s.
+    fn target(&self, j: usize) -> f64 {
+        match self.mode {
+            CommandMode::Velocity => self.command[j].clamp(-self.limits[j].velocity, self.limits[j].velocity),
+            CommandMode::Hold => 0.0,
+        }
+    }
+
+    /// Whether every joint keeps its velocity for the next `duration` (s): it runs at its target
+    /// and reaches no position limit.
+    pub fn steady_for(&self, duration: f64) -> bool {
+        (0..JOINTS).all(|j| {
+            let lim = &self.limits[j];
+            let v = self.velocity[j];
+            let q = self.position[j] + v * duration;
+            v == self.target(j) && (v == 0.0 || (lim.lower < q && q < lim.upper))
+        })
+    }
+
     /// Advances the drives by `dt`.
     pub fn step(&mut self, dt: f64) {
         let dv_max = self.max_acceleration * dt;
         for j in 0..JOINTS {
             let lim = &self.limits[j];
-            let target = match self.mode {
-                CommandMode::Velocity => self.command[j].clamp(-lim.velocity, lim.velocity),
-                CommandMode::Hold => 0.0,
-            };
+            let target = self.target(j);
             let v = self.velocity[j] + (target - self.velocity[j]).clamp(-dv_max, dv_max);
             let q = self.position[j] + v * dt;
             (self.position[j], self.velocity[j]) = if q > lim.upper {

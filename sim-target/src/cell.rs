@@ -5,7 +5,8 @@ use protocol::can::CommandMode;
 use protocol::link::OrientationRequest;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rapier3d::prelude::PhysicsWorld;
+use rapier3d::parry::query;
+use rapier3d::prelude::{BoundingVolume, PhysicsWorld};
 
 use crate::Error;
 use crate::arm::{ArmModel, JOINTS, JointDrives, JointSprings};
@@ -90,6 +91,10 @@ pub struct CellState {
 const FORCE_NOISE: [f64; 3] = [1.2, 1.2, 0.5];
 const TORQUE_NOISE: [f64; 3] = [0.02, 0.02, 0.12];
 
+/// The clearance a coarse step keeps beyond what the moving colliders can travel in it, mm
+/// (inside the world).
+const COARSE_CLEARANCE: f32 = 5.0;
+
 /// The simulated robot cell.
 pub struct Cell {
     config: CellConfig,
@@ -113,6 +118,8 @@ pub struct Cell {
     tare: [f64; 6],
     noise: ChaCha8Rng,
     time: f64,
+    /// Coarse steps taken since the reset.
+    coarse_steps: u64,
 }
 
 impl Cell {
@@ -145,6 +152,7 @@ impl Cell {
             tare: [0.0; 6],
             noise: ChaCha8Rng::seed_from_u64(0),
             time: 0.0,
+            coarse_steps: 0,
         };
         cell.reset(0, &ResetOptions::default());
         Ok(cell)
@@ -186,6 +194,7 @@ impl Cell {
         // The springs start with the tared sensor: the tool's weight is the servos' to carry.
         self.springs = self.config.arm.compliance.clone().map(JointSprings::new);
         self.time = 0.0;
+        self.coarse_steps = 0;
     }
 
     /// A peg pose on the floor: yaw uniform, face chosen by `orientation`, position uniform
@@ -226,35 +235,105 @@ impl Cell {
         self.gripper.command = command.gripper;
     }
 
-    /// Advances one control tick (`steps_per_tick` physics steps).
+    /// Advances one control tick (`steps_per_tick` physics steps). In free motion a whole sensor
+    /// period may go as one step (see [`PhysicsConfig::coarse_free_motion`]).
+    ///
+    /// [`PhysicsConfig::coarse_free_motion`]: crate::config::PhysicsConfig::coarse_free_motion
     pub fn step_tick(&mut self) {
-        for _ in 0..self.config.physics.steps_per_tick {
-            self.physics_step();
+        let mut left = self.config.physics.steps_per_tick;
+        while left > 0 {
+            // A whole sensor period, from its start.
+            let period = self.sensor_window;
+            // The compliant arm's springs need the wrist's load every step.
+            let coarse = self.config.physics.coarse_free_motion
+                && self.config.arm.compliance.is_none()
+                && period > 1
+                && left >= period
+                && self.window.1 == 0
+                && self.can_step_coarse(period);
+            let steps = if coarse { period } else { 1 };
+            self.coarse_steps += u64::from(coarse);
+            self.advance(steps);
+            left -= steps;
         }
+    }
+
+    /// Coarse steps (whole sensor periods in one step, in free motion) taken since the reset.
+    pub fn coarse_steps(&self) -> u64 {
+        self.coarse_steps
     }
 
     /// Advances one physics step.
     pub fn physics_step(&mut self) {
-        let dt = self.config.physics.dt;
-        self.drives.step(dt);
+        self.advance(1);
+    }
+
+    /// Advances `steps` physics steps in one step of the physics world; the joints' drives and
+    /// springs still integrate at the configured step.
+    fn advance(&mut self, steps: u32) {
+        let base = self.config.physics.dt;
+        let dt = base * f64::from(steps);
+        for _ in 0..steps {
+            self.drives.step(base);
+        }
         let q = self.joint_positions();
         self.model.link_poses(&q, &mut self.link_poses);
         for &(link, body) in &self.bodies.links {
             self.world.bodies[body].set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
         }
         self.gripper.drive(&mut self.world, &self.bodies, dt);
-        let iterations = if self.interacting() {
-            self.config.physics.solver_iterations
+        let physics = &self.config.physics;
+        let iterations = if steps > 1 {
+            // Substeps no longer than configured (the margin keeps 2 ms / 1 ms at 2).
+            (dt / physics.coarse_substep - 1e-9).ceil().max(1.0) as u32
+        } else if self.interacting() {
+            physics.solver_iterations
         } else {
-            self.config.physics.idle_solver_iterations
+            physics.idle_solver_iterations
         };
+        self.world.integration_parameters.dt = dt as f32;
         self.world.integration_parameters.num_solver_iterations = iterations as usize;
         self.world.step();
         let substeps = f64::from(iterations);
         self.gripper.measure(&self.world, &self.bodies, dt, substeps);
-        self.sample_wrist(dt, substeps);
-        self.deflect(dt);
-        self.time += dt;
+        self.sample_wrist(dt, substeps, steps);
+        for _ in 0..steps {
+            self.deflect(base);
+            self.time += base;
+        }
+    }
+
+    /// Whether the next `steps` physics steps can go as one: the joints keep their velocities
+    /// (an acceleration inside one step would be missed by the wrist sensor, which reads the
+    /// last substep), the fingers are still, nothing interacts now, and every collider on the arm
+    /// and the gripper stays farther from anything it can touch than twice the distance its
+    /// fastest point travels in that time plus [`COARSE_CLEARANCE`].
+    fn can_step_coarse(&self, steps: u32) -> bool {
+        let duration = self.config.physics.dt * f64::from(steps);
+        if !self.drives.steady_for(duration) || !self.gripper.at_rest() || self.interacting() {
+            return false;
+        }
+        let horizon = duration as f32;
+        let w = &self.world;
+        let driven =
+            self.bodies.links.iter().map(|&(_, body)| body).chain([self.bodies.palm]).chain(self.bodies.fingers);
+        driven.flat_map(|body| w.bodies[body].colliders()).all(|&handle| {
+            let Some(collider) = w.colliders.get(handle) else { return true };
+            let Some(body) = collider.parent().and_then(|b| w.bodies.get(b)) else { return true };
+            let aabb = collider.compute_aabb();
+            let com = body.center_of_mass();
+            let reach = aabb.vertices().iter().map(|v| (*v - com).length()).fold(0.0, f32::max);
+            let speed = body.linvel().length() + body.angvel().length() * reach;
+            let margin = 2.0 * speed * horizon + COARSE_CLEARANCE;
+            let grown = aabb.loosened(margin);
+            w.colliders.iter().all(|(_, other)| {
+                other.parent() == collider.parent()
+                    || !collider.collision_groups().test(other.collision_groups())
+                    || !grown.intersects(&other.compute_aabb())
+                    || query::distance(collider.position(), collider.shape(), other.position(), other.shape())
+                        .is_ok_and(|d| d.distance > margin)
+            })
+        })
     }
 
     /// Moves the compliant joints' springs under the load the step just measured (tared, so
@@ -292,7 +371,8 @@ impl Cell {
     }
 
     /// Reads the palm's fixed joint: the load the tool puts on the sensor, in the sensor frame.
-    fn sample_wrist(&mut self, dt: f64, substeps: f64) {
+    /// `steps` is how many configured physics steps the sample stands for in the sensor's window.
+    fn sample_wrist(&mut self, dt: f64, substeps: f64, steps: u32) {
         let impulses = self.world.impulse_joints.get(self.bodies.wrist).map_or([0.0; 6], |j| j.impulses);
         let to_force = substeps / dt / MM; // kg·mm/s → N
         let to_torque = substeps / dt / (MM * MM); // kg·mm²/s → N·m
@@ -301,11 +381,11 @@ impl Cell {
         self.step_load = sample;
         let (sum, n) = &mut self.window;
         for (s, v) in sum.iter_mut().zip(sample) {
-            *s += v;
+            *s += v * f64::from(steps);
         }
-        *n += 1;
-        if *n == self.sensor_window {
-            self.raw = sum.map(|s| s / f64::from(self.sensor_window));
+        *n += steps;
+        if *n >= self.sensor_window {
+            self.raw = sum.map(|s| s / f64::from(*n));
             self.window = ([0.0; 6], 0);
         }
     }

@@ -48,6 +48,17 @@ pub struct PhysicsConfig {
     /// Solver substeps per physics step while nothing interacts (the arm moving in free air over
     /// a resting peg).
     pub idle_solver_iterations: u32,
+    /// Step a whole sensor period (10 ms) at once while nothing can start touching in it:
+    /// the gripper touches nothing and its fingers stand still, the peg rests, and every collider
+    /// on the arm and the gripper stays farther from what it can touch than twice the distance
+    /// it can travel in the period plus 5 mm. The arm's joints still integrate at `dt`. About a
+    /// quarter of a scripted episode's ticks are such free motion. Not with `arm.compliance`:
+    /// its springs follow the wrist's load every step (with coarse steps the compliant arm
+    /// strayed 0.28 mm from the rigid one's path in free air).
+    pub coarse_free_motion: bool,
+    /// Length of a coarse step's solver substeps, s. 1 ms: at 5 ms the palm's joint to the
+    /// wrist read tens of newtons in free air.
+    pub coarse_substep: f64,
     /// Natural frequency of contacts between moving bodies, Hz.
     pub contact_frequency: f64,
     /// Natural frequency of contacts with fixed bodies (the floor, the slopes, the socket), Hz.
@@ -68,6 +79,8 @@ impl Default for PhysicsConfig {
             steps_per_tick: 50,
             solver_iterations: 4,
             idle_solver_iterations: 2,
+            coarse_free_motion: true,
+            coarse_substep: 0.001,
             contact_frequency: 300.0,
             static_contact_frequency: 200.0,
             prediction_distance: 0.0005,
@@ -228,6 +241,7 @@ impl CellConfig {
             ("physics.contact_frequency", self.physics.contact_frequency),
             ("physics.static_contact_frequency", self.physics.static_contact_frequency),
             ("physics.prediction_distance", self.physics.prediction_distance),
+            ("physics.coarse_substep", self.physics.coarse_substep),
             ("layout.basket_half_size", self.layout.basket_half_size),
             ("layout.slope_height", self.layout.slope_height),
             ("arm.max_acceleration", self.arm.max_acceleration),

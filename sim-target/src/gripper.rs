@@ -38,6 +38,9 @@ const CENTRING_STIFFNESS: f64 = 0.1;
 const CENTRING_DAMPING: f64 = 0.002;
 const MAX_BIAS: f64 = 0.3;
 
+/// Below this opening rate the fingers count as stopped, m/s.
+const STALLED_RATE: f64 = 0.005;
+
 /// Time constant of the finger velocity's low-pass filter, s.
 const RATE_FILTER: f64 = 0.01;
 
@@ -118,8 +121,7 @@ impl GripperDrive {
     pub(crate) fn drive(&mut self, world: &mut PhysicsWorld, bodies: &Bodies, dt: f64) {
         let c = &self.command;
         if c.mode == CommandMode::Velocity {
-            let rate = (-c.velocity * STROKE / MAX_ANGLE).clamp(-self.max_stroke_speed, self.max_stroke_speed);
-            self.request += rate * dt;
+            self.request += self.request_rate(c.velocity) * dt;
         }
         self.request = self.request.clamp(0.0, STROKE).clamp(self.opening - WINDUP, self.opening + WINDUP);
         // Each finger: a rigid velocity motor with a force limit, its target from the position
@@ -169,10 +171,31 @@ impl GripperDrive {
         self.force = 0.5 * (a + b) * substeps / dt / MM;
     }
 
+    /// Whether the fingers are about still: near where they are asked to be (within 0.1 mm),
+    /// slower than [`STALLED_RATE`], and asked to move no faster (a servo's small corrections).
+    pub(crate) fn at_rest(&self) -> bool {
+        let c = &self.command;
+        let asked = match c.mode {
+            CommandMode::Velocity => self.request_rate(c.velocity),
+            CommandMode::Hold => 0.0,
+        };
+        // Asked past an end the request already sits at, the fingers stay.
+        let asked =
+            if (asked > 0.0 && self.request >= STROKE) || (asked < 0.0 && self.request <= 0.0) { 0.0 } else { asked };
+        asked.abs() < STALLED_RATE
+            && (self.request - self.opening).abs() < 1e-4
+            && self.opening_rate.abs() < STALLED_RATE
+    }
+
+    /// The requested opening's rate at finger velocity `velocity` (rad/s, positive closes), m/s.
+    fn request_rate(&self, velocity: f64) -> f64 {
+        (-velocity * STROKE / MAX_ANGLE).clamp(-self.max_stroke_speed, self.max_stroke_speed)
+    }
+
     /// The gripper's report.
     pub(crate) fn reading(&self) -> GripperReading {
         let opening_commanded = self.command.mode == CommandMode::Velocity && self.command.velocity < 0.0;
-        let stalled = self.opening_rate.abs() < 0.005;
+        let stalled = self.opening_rate.abs() < STALLED_RATE;
         let squeezing = self.force > 0.5 * self.command.force_limit.max(1.0);
         GripperReading {
             angle: angle_of_opening(self.opening),

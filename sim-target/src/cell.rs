@@ -284,7 +284,7 @@ impl Cell {
         self.gripper.drive(&mut self.world, &self.bodies, dt);
         let physics = &self.config.physics;
         let iterations = if steps > 1 {
-            // Substeps no longer than configured (the margin keeps 2 ms / 1 ms at 2).
+            // Substeps no longer than configured (the margin keeps 10 ms / 1 ms at 10).
             (dt / physics.coarse_substep - 1e-9).ceil().max(1.0) as u32
         } else if self.interacting() {
             physics.solver_iterations

@@ -56,8 +56,8 @@ pub struct PhysicsConfig {
     /// its springs follow the wrist's load every step (with coarse steps the compliant arm
     /// strayed 0.28 mm from the rigid one's path in free air).
     pub coarse_free_motion: bool,
-    /// Length of a coarse step's solver substeps, s. 1 ms: at 5 ms the palm's joint to the
-    /// wrist read tens of newtons in free air.
+    /// Length of a coarse step's solver substeps, s (0.1–10 ms). 1 ms: at 5 ms the palm's joint
+    /// to the wrist read tens of newtons in free air.
     pub coarse_substep: f64,
     /// Natural frequency of contacts between moving bodies, Hz.
     pub contact_frequency: f64,
@@ -281,6 +281,13 @@ impl CellConfig {
         if self.physics.dt > SENSOR_PERIOD {
             return Err(Error::Config("physics.dt must be at most the wrist sensor's 10 ms sample period".into()));
         }
+        // At most 100 substeps in a coarse step, at least one.
+        if !(SENSOR_PERIOD / 100.0..=SENSOR_PERIOD).contains(&self.physics.coarse_substep) {
+            return Err(Error::Config(format!(
+                "physics.coarse_substep must be within 0.0001–0.01 s, got {}",
+                self.physics.coarse_substep
+            )));
+        }
         if self.gripper.finger_mass >= 0.4 {
             return Err(Error::Config("gripper.finger_mass must leave mass for the palm (< 0.4 kg)".into()));
         }
@@ -307,6 +314,11 @@ mod tests {
         assert!(short.contains("50 ms control tick") && short.contains("0.0250"), "{short}");
         let coarse = physics("dt = 0.025\nsteps_per_tick = 2").unwrap_err().to_string();
         assert!(coarse.contains("10 ms sample period"), "{coarse}");
+        for substep in ["1e-9", "0.02", "-0.001"] {
+            let bad = physics(&format!("coarse_substep = {substep}")).unwrap_err().to_string();
+            assert!(bad.contains("physics.coarse_substep"), "{bad}");
+        }
+        assert!(physics("coarse_substep = 0.0025").is_ok());
     }
 
     #[test]

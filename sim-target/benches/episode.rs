@@ -11,7 +11,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use sim_target::{Cell, ResetOptions};
 
 const YAW: Option<f64> = Some(std::f64::consts::FRAC_PI_2);
@@ -19,10 +19,7 @@ const YAW: Option<f64> = Some(std::f64::consts::FRAC_PI_2);
 fn grasped() -> Cell {
     let mut cell = common::cell();
     let floor = cell.config().layout.basket_floor;
-    let peg = Isometry3::from_parts(
-        Translation3::new(floor[0], floor[1], floor[2] + 0.0101),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
-    );
+    let peg = common::peg_along_y(floor);
     cell.reset(1, &ResetOptions { peg_pose: Some(peg), ..ResetOptions::default() });
     let com = f64::from(sim_target::geometry::peg_center_of_mass()) / 1000.0;
     common::move_to(&mut cell, peg.translation.vector + Vector3::new(0.0, com, 0.08), YAW, 0.05, -1.0, 200);

@@ -4,7 +4,7 @@
 
 mod common;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use sim_target::config::JointCompliance;
 use sim_target::{Cell, CellConfig, ResetOptions};
 
@@ -24,10 +24,7 @@ fn largest_force(cell: &Cell) -> f64 {
 /// reads over 0.5 N until one reads over 15 N (or 40 ticks).
 fn press(cell: &mut Cell, speed: f64) -> Vec<f64> {
     let floor = cell.config().layout.basket_floor;
-    let peg = Isometry3::from_parts(
-        Translation3::new(floor[0], floor[1], floor[2] + 0.0101),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
-    );
+    let peg = common::peg_along_y(floor);
     cell.reset(1, &ResetOptions { peg_pose: Some(peg), ..ResetOptions::default() });
     let above = peg.translation.vector + Vector3::new(0.0, 0.0, 0.04);
     common::move_to(cell, above, Some(std::f64::consts::FRAC_PI_2), 0.05, 1.0, 200);

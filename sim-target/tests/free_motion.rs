@@ -4,7 +4,7 @@
 
 mod common;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use sim_target::config::PhysicsConfig;
 use sim_target::{Cell, CellConfig, ResetOptions};
 
@@ -55,10 +55,7 @@ fn in_free_air_coarse_steps_follow_the_same_path_and_the_wrist_reads_the_same() 
 /// 20 ticks after it.
 fn lower_onto_the_peg(cell: &mut Cell) -> (u32, f64) {
     let floor = cell.config().layout.basket_floor;
-    let peg = Isometry3::from_parts(
-        Translation3::new(floor[0], floor[1], floor[2] + 0.0101),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
-    );
+    let peg = common::peg_along_y(floor);
     cell.reset(1, &ResetOptions { peg_pose: Some(peg), ..ResetOptions::default() });
     // Yawed across the peg, so the fingers come down onto the handle.
     let above = peg.translation.vector + Vector3::new(0.0, 0.0, 0.06);

@@ -2,22 +2,14 @@
 
 mod common;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use sim_target::ResetOptions;
-
-/// A peg lying (+z face up) at the basket's centre with its long axis along world +y.
-pub fn peg_along_y(floor: [f64; 3]) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(floor[0], floor[1], floor[2] + 0.0101),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
-    )
-}
 
 #[test]
 fn grasped_peg_stays_in_the_grasp_while_lifted_and_carried() {
     let mut cell = common::cell();
     let floor = cell.config().layout.basket_floor;
-    cell.reset(1, &ResetOptions { peg_pose: Some(peg_along_y(floor)), ..ResetOptions::default() });
+    cell.reset(1, &ResetOptions { peg_pose: Some(common::peg_along_y(floor)), ..ResetOptions::default() });
     let peg = cell.peg_pose().translation.vector;
     common::move_to(&mut cell, peg + Vector3::new(0.0, 0.0, 0.08), Some(std::f64::consts::FRAC_PI_2), 0.05, -1.0, 200);
     common::move_to(&mut cell, peg + Vector3::new(0.0, 0.0, 0.012), Some(std::f64::consts::FRAC_PI_2), 0.02, -1.0, 200);

@@ -2,7 +2,7 @@
 //! Jacobian of the cell's own arm model), so tests can move the wrist along scripted paths.
 #![allow(dead_code)]
 
-use nalgebra::{Isometry3, SMatrix, Vector3, Vector6};
+use nalgebra::{Isometry3, SMatrix, Translation3, UnitQuaternion, Vector3, Vector6};
 use protocol::can::CommandMode;
 use sim_target::arm::JOINTS;
 use sim_target::gripper::GripperCommand;
@@ -98,4 +98,12 @@ pub fn gripper_yaw(pinch: &Isometry3<f64>) -> f64 {
 
 pub fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// A peg lying (+z face up) at the basket's centre with its long axis along world +y.
+pub fn peg_along_y(floor: [f64; 3]) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(floor[0], floor[1], floor[2] + 0.0101),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
+    )
 }

@@ -430,6 +430,15 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     if !(0.0..=1.0).contains(&config.terminal_share) {
         return Err(Error::Usage(format!("the terminal share must lie in [0, 1], not {}", config.terminal_share)));
     }
+    // A segment never spans two episodes, so one longer than an episode is never drawn and the
+    // learner would wait for a batch for ever.
+    let ticks = config.rig.controller.episode_ticks;
+    if !(1..=ticks as usize).contains(&config.learner.segment_length) {
+        return Err(Error::Usage(format!(
+            "a replay segment must be 1 to {ticks} steps (an episode's ticks), not {}",
+            config.learner.segment_length
+        )));
+    }
     let tasks = match config.algorithm {
         Algorithm::SacxRhpo => TASKS,
         Algorithm::Mpo => 1,
@@ -449,7 +458,6 @@ pub fn train(config: &TrainConfig, mut progress: impl FnMut(&EpisodeMetrics)) ->
     }
     std::fs::create_dir_all(&config.out).map_err(|e| Error::file(&config.out, e))?;
     let dims = checkpoint::CELL_DIMS;
-    let ticks = config.rig.controller.episode_ticks;
     let shaped_only = config.algorithm == Algorithm::Mpo;
     let main = config.algorithm.main_task();
 

@@ -313,3 +313,18 @@ fn a_terminal_share_outside_zero_to_one_is_refused_before_anything_runs() {
         assert!(!out.exists(), "{share}: the run directory was made");
     }
 }
+
+#[test]
+fn a_segment_length_of_zero_or_longer_than_an_episode_is_refused_before_anything_runs() {
+    for length in ["0", "601"] {
+        let out = scratch(&format!("segment-{length}"));
+        let output = peg(&["--episodes", "1", "--segment-length", length], &out).output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            !output.status.success()
+                && stderr.contains(&format!("a replay segment must be 1 to 600 steps (an episode's ticks), not {length}")),
+            "{length}: {stderr}"
+        );
+        assert!(!out.exists(), "{length}: the run directory was made");
+    }
+}

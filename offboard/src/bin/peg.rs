@@ -325,6 +325,11 @@ struct TrainArgs {
     /// Replay segments per batch (default: the learner's, 128 of 4 steps).
     #[arg(long)]
     batch_segments: Option<usize>,
+    /// Steps per replay segment, the horizon over which Retrace carries a reward back in one
+    /// update (default: the learner's, 4). At most an episode's ticks. A resumed run keeps the
+    /// length it was started with.
+    #[arg(long)]
+    segment_length: Option<usize>,
     /// Learner updates between target-network updates (default 25, for both algorithms; the
     /// paper's are 500 for SAC-X + RHPO and 200 for MPO). A resumed run keeps the period it was
     /// started with.
@@ -568,6 +573,9 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     }
     if let Some(n) = args.batch_segments {
         config.learner.batch_segments = n;
+    }
+    if let Some(n) = args.segment_length {
+        config.learner.segment_length = n;
     }
     if let Some(n) = args.replay_capacity {
         config.learner.replay_capacity = n;

@@ -322,7 +322,8 @@ fn a_segment_length_of_zero_or_longer_than_an_episode_is_refused_before_anything
         let stderr = String::from_utf8_lossy(&output.stderr);
         assert!(
             !output.status.success()
-                && stderr.contains(&format!("a replay segment must be 1 to 600 steps (an episode's ticks), not {length}")),
+                && stderr
+                    .contains(&format!("a replay segment must be 1 to 600 steps (an episode's ticks), not {length}")),
             "{length}: {stderr}"
         );
         assert!(!out.exists(), "{length}: the run directory was made");

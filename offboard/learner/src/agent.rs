@@ -14,7 +14,8 @@
 //! ([`crate::host`]):
 //! 1. the target policy samples N actions per state for every task; the target critic scores
 //!    them, giving `V_t(s)` for Retrace and the E-step's `Q_t(s, a_j)`;
-//! 2. per task, the E-step weights and a step of its temperature;
+//! 2. per task, the E-step weights and a step of its temperature (over the N samples and, with
+//!    [`LearnerConfig::e_step_taken_action`], the action replay holds for the step);
 //! 3. Retrace targets per task;
 //! 4. side by side, on two threads: one Adam step of the critic on the Retrace targets; and
 //!    the M-step ([`crate::mstep`]) with one Adam step of the policy; then a step of every KL
@@ -247,7 +248,12 @@ impl<B: TrainBackend> Agent<B> {
         let policy_std = to_f64(target_at_steps.stds.clone().mean_dim(0).mean_dim(1).reshape([act]));
 
         // 2. E-step per task, at the steps' own states.
-        let e = estep::e_step_and_update(q_samples.clone().select(2, step_rows.clone()), &mut self.duals.temperature);
+        let (candidate_q, candidates) = e_step_candidates(
+            q_samples.clone().select(2, step_rows.clone()),
+            samples.select(2, step_rows.clone()),
+            self.config.e_step_taken_action.then(|| (q_taken.clone(), actions.clone())),
+        );
+        let e = estep::e_step_and_update(candidate_q, &mut self.duals.temperature);
 
         // 3. Retrace targets per task.
         let targets = self.retrace_targets(batch, q_samples, q_taken, log_pi_taken);
@@ -255,12 +261,11 @@ impl<B: TrainBackend> Agent<B> {
 
         // 4. The critic's step and the policy's step (the M-step) need nothing from each other:
         //    they run side by side.
+        let columns = candidates.dims()[1];
         let weighted: Vec<WeightedSamples<B>> = (0..tasks)
             .map(|task| WeightedSamples {
-                actions: Tensor::from_inner(
-                    samples.clone().narrow(0, task, 1).select(2, step_rows.clone()).reshape([n, steps, act]),
-                ),
-                weights: Tensor::from_inner(e.weights.clone().narrow(0, task, 1).reshape([n, steps])),
+                actions: Tensor::from_inner(candidates.clone().narrow(0, task, 1).reshape([columns, steps, act])),
+                weights: Tensor::from_inner(e.weights.clone().narrow(0, task, 1).reshape([columns, steps])),
             })
             .collect();
         let lr = self.config.learning_rate;
@@ -386,6 +391,22 @@ impl<B: TrainBackend> Agent<B> {
     }
 }
 
+/// What the E-step weighs at each step: the target critic's values `[tasks, N, steps]` at the
+/// sampled actions `[tasks, N, steps, A]`, and with `taken` (the values `[steps, tasks]` at the
+/// actions replay holds, and those actions `[steps, A]`) one more column holding the taken
+/// action for every task: `[tasks, N + 1, steps]` and `[tasks, N + 1, steps, A]`.
+pub(crate) fn e_step_candidates<B: Backend>(
+    q_samples: Tensor<B, 3>,
+    samples: Tensor<B, 4>,
+    taken: Option<(Tensor<B, 2>, Tensor<B, 2>)>,
+) -> (Tensor<B, 3>, Tensor<B, 4>) {
+    let Some((q_taken, actions)) = taken else { return (q_samples, samples) };
+    let [tasks, _, steps, act] = samples.dims();
+    let q_taken = q_taken.swap_dims(0, 1).reshape([tasks, 1, steps]);
+    let actions = actions.reshape([1, 1, steps, act]).expand([tasks, 1, steps, act]);
+    (Tensor::cat(vec![q_samples, q_taken], 1), Tensor::cat(vec![samples, actions], 1))
+}
+
 /// Rows of a batch's states that are a step's own state, not a segment's bootstrap state.
 fn step_rows<B: Backend>(segments: usize, length: usize, device: &B::Device) -> Tensor<B, 1, Int> {
     let rows: Vec<i64> = (0..segments).flat_map(|s| (0..length).map(move |t| (s * (length + 1) + t) as i64)).collect();
@@ -427,4 +448,30 @@ fn policy_step<B: TrainBackend>(
     let m = m_step(&online, &PolicyOutput::from_inner(target), samples, multipliers);
     let grads = GradientsParams::from_grads(m.loss.backward(), &policy);
     (optimizer.step(learning_rate, policy, grads), m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::Cpu;
+
+    fn tensor<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> Tensor<Cpu, D> {
+        Tensor::from_data(TensorData::new(values, shape), &Default::default())
+    }
+
+    #[test]
+    fn the_taken_action_is_one_more_candidate_for_every_task() {
+        // 2 tasks, 3 samples, 2 steps, 1-wide actions; values and actions name their place.
+        let q = tensor((0..12).map(|i| i as f32).collect(), [2, 3, 2]);
+        let samples = tensor((0..12).map(|i| 100.0 + i as f32).collect(), [2, 3, 2, 1]);
+        let (same_q, same_samples) = e_step_candidates(q.clone(), samples.clone(), None);
+        assert_eq!((host(same_q), host(same_samples)), (host(q.clone()), host(samples.clone())));
+        // Taken: step 0 valued [50, 60] by the two tasks, step 1 [51, 61]; actions -1 and -2.
+        let taken = (tensor(vec![50.0, 60.0, 51.0, 61.0], [2, 2]), tensor(vec![-1.0, -2.0], [2, 1]));
+        let (q, samples) = e_step_candidates(q, samples, Some(taken));
+        assert_eq!(q.dims(), [2, 4, 2]);
+        assert_eq!(host(q.narrow(1, 3, 1)), vec![50.0, 51.0, 60.0, 61.0]);
+        assert_eq!(host(samples.clone().narrow(1, 3, 1)), vec![-1.0, -2.0, -1.0, -2.0]);
+        assert_eq!(host(samples.narrow(1, 0, 3)), (0..12).map(|i| 100.0 + i as f32).collect::<Vec<_>>());
+    }
 }

@@ -7,8 +7,9 @@
 //! policy file := "PEGPLCY" version | body: postcard(PolicyFile) | crc32(body): u32 LE
 //! ```
 //!
-//! (`version` is one ASCII digit.) A checkpoint of version 2 ends with what version 1 did not
-//! hold ([`SinceVersion2`]); version 1 is still read.
+//! (`version` is one ASCII digit.) A checkpoint of version 2 or later ends with what version 1
+//! did not hold ([`SinceVersion2`] in version 2, [`SinceVersion3`] since); versions 1 and 2 are
+//! still read.
 //!
 //! Parameters are recorded at full precision, independent of the backend, so a checkpoint
 //! written while training on one backend loads on any other. Where the bytes go (atomically,
@@ -33,7 +34,7 @@ use crate::replay_log::crc32;
 /// What every checkpoint starts with, before its version digit.
 const MAGIC_STEM: &[u8; 7] = b"PEGAGNT";
 /// The checkpoint format this build writes.
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 /// The oldest checkpoint format this build reads.
 pub const OLDEST_VERSION: u8 = 1;
 /// What every policy file starts with, before its version digit.
@@ -119,7 +120,7 @@ impl PolicySnapshot {
 }
 
 /// What a checkpoint holds: `Later` is what versions after the first added at its end, `()`
-/// (nothing) in version 1 and [`SinceVersion2`] in version 2.
+/// (nothing) in version 1, [`SinceVersion2`] in version 2 and [`SinceVersion3`] in version 3.
 #[derive(Serialize, Deserialize)]
 struct Checkpoint<Later> {
     config: LearnerConfig,
@@ -141,6 +142,16 @@ struct Checkpoint<Later> {
 struct SinceVersion2 {
     /// [`LearnerConfig::reward_range`] (version 1 had none: nothing was clipped).
     reward_range: Option<[f64; 2]>,
+}
+
+/// What versions 2 and 3 added to a checkpoint.
+#[derive(Serialize, Deserialize)]
+struct SinceVersion3 {
+    /// [`LearnerConfig::reward_range`].
+    reward_range: Option<[f64; 2]>,
+    /// [`LearnerConfig::e_step_taken_action`] (earlier versions had none: the E-step scored the
+    /// policy's samples alone).
+    e_step_taken_action: bool,
 }
 
 impl<Later> Checkpoint<Later> {
@@ -179,13 +190,20 @@ impl<Later> Checkpoint<Later> {
 }
 
 /// A checkpoint's body of `version`, as this build's [`Checkpoint`].
-fn decode(version: u8, body: &[u8]) -> Result<Checkpoint<SinceVersion2>, Error> {
+fn decode(version: u8, body: &[u8]) -> Result<Checkpoint<SinceVersion3>, Error> {
     let unreadable = |e: postcard::Error| Error::Checkpoint(format!("unreadable: {e}"));
-    if version == 1 {
-        let old: Checkpoint<()> = postcard::from_bytes(body).map_err(unreadable)?;
-        Ok(old.with_later(SinceVersion2 { reward_range: None }))
-    } else {
-        postcard::from_bytes(body).map_err(unreadable)
+    let without_taken_action = |reward_range| SinceVersion3 { reward_range, e_step_taken_action: false };
+    match version {
+        1 => {
+            let old: Checkpoint<()> = postcard::from_bytes(body).map_err(unreadable)?;
+            Ok(old.with_later(without_taken_action(None)))
+        }
+        2 => {
+            let old: Checkpoint<SinceVersion2> = postcard::from_bytes(body).map_err(unreadable)?;
+            let reward_range = old.later.reward_range;
+            Ok(old.with_later(without_taken_action(reward_range)))
+        }
+        _ => postcard::from_bytes(body).map_err(unreadable),
     }
 }
 
@@ -211,7 +229,10 @@ impl<B: TrainBackend> Agent<B> {
                 .map_err(encode_error)?,
             critic_optimizer: Recorder::<B>::record(&recorder, self.critic_optimizer.to_record(), ())
                 .map_err(encode_error)?,
-            later: SinceVersion2 { reward_range: self.config.reward_range },
+            later: SinceVersion3 {
+                reward_range: self.config.reward_range,
+                e_step_taken_action: self.config.e_step_taken_action,
+            },
         };
         let body = postcard::to_stdvec(&checkpoint).map_err(|e| Error::Checkpoint(format!("encoding: {e}")))?;
         Ok(frame(MAGIC_STEM, VERSION, &body))
@@ -224,6 +245,7 @@ impl<B: TrainBackend> Agent<B> {
         let (version, body) = unframe(bytes, MAGIC_STEM, OLDEST_VERSION..=VERSION, "checkpoint")?;
         let mut c = decode(version, body)?;
         c.config.reward_range = c.later.reward_range;
+        c.config.e_step_taken_action = c.later.e_step_taken_action;
         let (dims, tasks) = (c.dims, c.config.tasks);
         check_fits(c.config.policy.weights(dims.observation, dims.action, tasks), &c.policy, "policy")?;
         check_fits(c.config.critic.weights(dims.observation, dims.action, tasks), &c.critic, "critic")?;
@@ -323,6 +345,22 @@ mod tests {
         let loaded = Agent::<CpuTrain>::from_bytes(&old_bytes).unwrap();
         assert_eq!(loaded.config().reward_range, None);
         assert_eq!(loaded.config().tasks, agent.config().tasks);
+    }
+
+    #[test]
+    fn the_e_step_taken_action_survives_a_checkpoint_and_version_2_had_none() {
+        let config = LearnerConfig { reward_range: Some([0.0, 1.0]), e_step_taken_action: true, ..small_config() };
+        let agent = Agent::<CpuTrain>::new(config, DIMS, 6).unwrap();
+        let bytes = agent.to_bytes().unwrap();
+        assert_eq!(Agent::<CpuTrain>::from_bytes(&bytes).unwrap().config(), agent.config());
+        // The same checkpoint as version 2 wrote it: the reward range, and no taken action.
+        let (version, body) = unframe(&bytes, MAGIC_STEM, VERSION..=VERSION, "checkpoint").unwrap();
+        let new = decode(version, body).unwrap();
+        let reward_range = new.later.reward_range;
+        let old = new.with_later(SinceVersion2 { reward_range });
+        let loaded = Agent::<CpuTrain>::from_bytes(&frame(MAGIC_STEM, 2, &postcard::to_stdvec(&old).unwrap())).unwrap();
+        assert_eq!(loaded.config().reward_range, Some([0.0, 1.0]));
+        assert!(!loaded.config().e_step_taken_action);
     }
 
     #[test]

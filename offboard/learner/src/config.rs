@@ -60,6 +60,15 @@ pub struct LearnerConfig {
     /// [`crate::checkpoint`]).
     #[serde(skip)]
     pub reward_range: Option<[f64; 2]>,
+    /// Whether the E-step scores each step's replayed action beside the N actions sampled from
+    /// the target policy, so that the M-step fits the policy towards a replayed action in
+    /// proportion to how much better the critic values it (a deviation from MPO, whose E-step
+    /// sees the policy's own samples alone; `false`, the paper's, scores the samples only).
+    /// It lets actions the policy would rarely sample, such as an expert's in reloaded data,
+    /// pull the policy towards them within the M-step's trust region. A checkpoint keeps it after
+    /// the rest of the configuration (see [`crate::checkpoint`]).
+    #[serde(skip)]
+    pub e_step_taken_action: bool,
 }
 
 /// The most tasks, action samples, segments per batch, steps per segment or components.
@@ -92,6 +101,7 @@ impl LearnerConfig {
             replay_capacity: 1_000_000 * tasks,
             min_replay: 2_000,
             reward_range: None,
+            e_step_taken_action: false,
         }
     }
 

@@ -187,6 +187,59 @@ fn sac_x_with_rhpo_learns_to_reach_the_goal_and_a_random_policy_does_not() {
     assert!(random <= 2, "a random policy reached the goal from {random} of 20 starts: the task is too easy");
 }
 
+/// A one-step bandit whose every task pays 1 only for actions within 0.1 of 0.8 in both
+/// dimensions (a target a policy sampling around its starting mean of about 0 with σ = 0.5
+/// hits about once in 600 draws), learned from replay alone: 200 expert steps at 0.8 with
+/// noise of σ = 0.03 and 200 uniformly random steps. The goal policy's mean after `updates`.
+fn bandit_mean(e_step_taken_action: bool, updates: usize, seed: u64) -> Vec<f32> {
+    const SIGMA: f32 = 0.03;
+    let pays = |a: &[f32]| a.iter().all(|x| (x - 0.8).abs() < 0.1);
+    let config = LearnerConfig { e_step_taken_action, segment_length: 1, min_replay: 1, ..small_config() };
+    let mut agent = Learning::new(config, seed);
+    let mut rng = SmallRng::seed_from_u64(seed + 1);
+    let normal = rand_distr::Normal::new(0.0f32, SIGMA).unwrap();
+    for episode in 0..400 {
+        let (action, log_behaviour) = if episode % 2 == 0 {
+            let noise = [rng.sample(normal), rng.sample(normal)];
+            let log_density = noise.iter().map(|z| -0.5 * (z / SIGMA).powi(2) - SIGMA.ln() - 0.918_938_5).sum();
+            (vec![0.8 + noise[0], 0.8 + noise[1]], log_density)
+        } else {
+            (vec![rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)], -(4.0f32).ln())
+        };
+        let reward = if pays(&action) { 1.0 } else { 0.0 };
+        agent.observe(Transition {
+            episode,
+            observation: vec![0.0, 0.0],
+            rewards: vec![reward; TASKS],
+            action,
+            log_behaviour,
+            terminal: true,
+            last: true,
+            next_observation: vec![0.0, 0.0],
+        });
+    }
+    for _ in 0..updates {
+        agent.update().expect("replay is full enough");
+    }
+    let snapshot = agent.agent.snapshot().unwrap();
+    snapshot.act(&[0.0, 0.0], GOAL, ActMode::Mean, &mut SmallRng::seed_from_u64(0)).unwrap().action
+}
+
+#[test]
+fn replayed_actions_in_the_e_step_pull_the_policy_to_a_good_action_it_rarely_samples() {
+    // Both move towards the expert's action (the critic's values rise towards it), at the pace
+    // the means' trust region allows; the replayed actions move the policy further in the same
+    // updates. Measured (seeds 31, 41, 51, 800 updates): nearer 0.8 in every dimension with
+    // them, by 0.02 to 0.07; 0.80 from [0.8, 0.8] against 0.90 for seed 31.
+    let distance = |mean: &[f32]| mean.iter().map(|x| (x - 0.8).powi(2)).sum::<f32>().sqrt();
+    let (with, without) = (bandit_mean(true, 800, 31), bandit_mean(false, 800, 31));
+    eprintln!("the goal policy's mean after 800 updates: {with:?} with the replayed actions, {without:?} without");
+    assert!(
+        distance(&with) < distance(&without) - 0.05,
+        "with the replayed actions the mean {with:?} is not nearer the expert's [0.8, 0.8] than {without:?}"
+    );
+}
+
 #[test]
 fn the_lagrangian_holds_every_kl_near_its_bound_without_stalling_the_policy() {
     // The paper's learning rate and bounds, on random-policy data with dense rewards; nothing
@@ -317,11 +370,12 @@ fn a_checkpoint_from_before_the_split_loads() {
     assert!(acted.unwrap().action.iter().all(|a| a.is_finite()));
     assert_eq!(agent.config().reward_range, None, "version 1 clipped no targets");
     // Written again, it is this build's version and holds what it held: the same bytes as
-    // before but for the version digit and what version 2 added (no reward range: one byte).
+    // before but for the version digit and what versions 2 and 3 added (no reward range and
+    // no taken action in the E-step: one byte each).
     let again = agent.to_bytes().unwrap();
     assert_eq!(again[7], b'0' + learner::checkpoint::VERSION);
     let body = |b: &[u8]| b[8..b.len() - 4].to_vec();
-    assert_eq!(body(&again), [body(bytes), vec![0]].concat());
+    assert_eq!(body(&again), [body(bytes), vec![0, 0]].concat());
     assert_eq!(Agent::<CpuTrain>::from_bytes(&again).unwrap().to_bytes().unwrap(), again);
 }
 

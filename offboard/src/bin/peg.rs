@@ -343,6 +343,12 @@ struct TrainArgs {
     /// implementation starts at 1,000). A resumed run keeps its multipliers.
     #[arg(long)]
     initial_alpha_std: Option<f64>,
+    /// Score each step's replayed action in the E-step beside the policy's own samples, so the
+    /// policy is fitted towards replayed actions (an expert's, in reloaded data) that the critic
+    /// values above them (a deviation from MPO, off by default). A resumed run keeps the
+    /// setting it was started with.
+    #[arg(long)]
+    e_step_taken_action: bool,
 }
 
 #[derive(Args)]
@@ -592,6 +598,7 @@ fn train(args: TrainArgs) -> Result<(), Error> {
     if let Some(alpha) = args.initial_alpha_std {
         config.learner.initial_alpha_std = alpha;
     }
+    config.learner.e_step_taken_action = args.e_step_taken_action;
     let bar = ProgressBar::new(u64::from(args.episodes));
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} episodes {elapsed_precise} (eta {eta}) {msg}")

@@ -165,7 +165,8 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
         "--episodes", "8", "--episode-ticks", "100", "--checkpoint-every", "2", "--min-replay", "150",
         "--updates-per-step", "0.05", "--batch-segments", "4",
     ];
-    let mut child = peg(&args, &out).spawn().unwrap();
+    // Started with the replayed actions in the E-step; resumed without the flag, it keeps them.
+    let mut child = peg(&[&args[..], &["--e-step-taken-action"]].concat(), &out).spawn().unwrap();
     // Kill it once a checkpoint exists and the next episode is under way.
     let started = Instant::now();
     loop {
@@ -203,6 +204,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_all_of_its_replay() {
     let steps = state["env_steps"].as_u64().unwrap() as f64;
     let (updates, owed) = (agent.updates() as f64, 0.05 * (steps - 150.0));
     assert!(updates >= owed - 5.0 && updates <= 0.05 * steps + 1.0, "{updates} updates for {steps} steps");
+    assert!(agent.config().e_step_taken_action, "the resumed run dropped --e-step-taken-action");
     std::fs::remove_dir_all(&out).unwrap();
 }
 

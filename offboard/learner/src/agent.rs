@@ -395,7 +395,7 @@ impl<B: TrainBackend> Agent<B> {
 /// sampled actions `[tasks, N, steps, A]`, and with `taken` (the values `[steps, tasks]` at the
 /// actions replay holds, and those actions `[steps, A]`) one more column holding the taken
 /// action for every task: `[tasks, N + 1, steps]` and `[tasks, N + 1, steps, A]`.
-pub(crate) fn e_step_candidates<B: Backend>(
+fn e_step_candidates<B: Backend>(
     q_samples: Tensor<B, 3>,
     samples: Tensor<B, 4>,
     taken: Option<(Tensor<B, 2>, Tensor<B, 2>)>,

@@ -189,7 +189,7 @@ fn sac_x_with_rhpo_learns_to_reach_the_goal_and_a_random_policy_does_not() {
 
 /// A one-step bandit whose every task pays 1 only for actions within 0.1 of 0.8 in both
 /// dimensions (a target a policy sampling around its starting mean of about 0 with σ = 0.5
-/// hits about once in 600 draws), learned from replay alone: 200 expert steps at 0.8 with
+/// hits about once in 500 draws), learned from replay alone: 200 expert steps at 0.8 with
 /// noise of σ = 0.03 and 200 uniformly random steps. The goal policy's mean after `updates`.
 fn bandit_mean(e_step_taken_action: bool, updates: usize, seed: u64) -> Vec<f32> {
     const SIGMA: f32 = 0.03;

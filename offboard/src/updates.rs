@@ -2,10 +2,10 @@
 //! it learns or does not: the critic's loss, each task's temperature, every KL of the M-step
 //! beside its bound and its multiplier.
 //!
-//! Columns: `update, critic_loss, mean_target, log_likelihood`, then per task
-//! `temperature_T, kl_e_step_T, kl_categorical_T, alpha_categorical_T`, then per action dimension
-//! `kl_mean_D, alpha_mean_D, kl_std_D, alpha_std_D, policy_std_D`, then the bounds `epsilon,
-//! epsilon_categorical, epsilon_mean, epsilon_std`.
+//! Columns: `update, critic_loss, mean_target, log_likelihood`, then per task `temperature_T,
+//! kl_e_step_T, taken_action_weight_T, kl_categorical_T, alpha_categorical_T`, then per action
+//! dimension `kl_mean_D, alpha_mean_D, kl_std_D, alpha_std_D, policy_std_D`, then the bounds
+//! `epsilon, epsilon_categorical, epsilon_mean, epsilon_std`.
 
 use std::fs::{File, OpenOptions};
 use std::io::Write;
@@ -26,7 +26,7 @@ pub fn header(task_names: &[&str], action_dims: usize) -> String {
     let mut columns: Vec<String> =
         ["update", "critic_loss", "mean_target", "log_likelihood"].map(String::from).to_vec();
     for task in task_names {
-        for what in ["temperature", "kl_e_step", "kl_categorical", "alpha_categorical"] {
+        for what in ["temperature", "kl_e_step", "taken_action_weight", "kl_categorical", "alpha_categorical"] {
             columns.push(format!("{what}_{task}"));
         }
     }
@@ -43,7 +43,13 @@ pub fn header(task_names: &[&str], action_dims: usize) -> String {
 pub fn row(m: &UpdateMetrics, config: &LearnerConfig) -> String {
     let mut values = vec![m.critic_loss, m.mean_target, m.log_likelihood];
     for t in 0..m.temperature.len() {
-        values.extend([m.temperature[t], m.kl_e_step[t], m.kl_categorical[t], m.alpha_categorical[t]]);
+        values.extend([
+            m.temperature[t],
+            m.kl_e_step[t],
+            m.taken_action_weight[t],
+            m.kl_categorical[t],
+            m.alpha_categorical[t],
+        ]);
     }
     for d in 0..m.kl_mean.len() {
         values.extend([m.kl_mean[d], m.alpha_mean[d], m.kl_std[d], m.alpha_std[d], m.policy_std[d]]);
@@ -122,6 +128,7 @@ pub(crate) fn example(updates: u64) -> UpdateMetrics {
         log_likelihood: -3.0,
         temperature: vec![1.0, 2.0],
         kl_e_step: vec![0.1, 0.09],
+        taken_action_weight: vec![0.0, 0.0],
         kl_categorical: vec![1e-4, 2e-4],
         kl_mean: vec![1e-3],
         kl_std: vec![1e-6],

@@ -65,6 +65,11 @@ pub struct UpdateMetrics {
     pub temperature: Vec<f64>,
     /// E-step KL of the weights from uniform, per task.
     pub kl_e_step: Vec<f64>,
+    /// With [`LearnerConfig::e_step_taken_action`], the E-step's weight on each step's replayed
+    /// action, averaged over the batch's steps, per task: above `1 / (N + 1)` the critic values
+    /// the replayed actions above the policy's own samples, and they pull the policy. Zero
+    /// per task without the option (the replayed action is not weighed).
+    pub taken_action_weight: Vec<f64>,
     /// Categorical KL per task (before this step's policy update).
     pub kl_categorical: Vec<f64>,
     /// Means' KL per action dimension.
@@ -254,6 +259,11 @@ impl<B: TrainBackend> Agent<B> {
             self.config.e_step_taken_action.then(|| (q_taken.clone(), actions.clone())),
         );
         let e = estep::e_step_and_update(candidate_q, &mut self.duals.temperature);
+        let taken_action_weight = if self.config.e_step_taken_action {
+            to_f64(e.weights.clone().narrow(1, n, 1).mean_dim(2).reshape([tasks]))
+        } else {
+            vec![0.0; tasks]
+        };
 
         // 3. Retrace targets per task.
         let targets = self.retrace_targets(batch, q_samples, q_taken, log_pi_taken);
@@ -297,6 +307,7 @@ impl<B: TrainBackend> Agent<B> {
             log_likelihood: m.log_likelihood,
             temperature: values(&self.duals.temperature),
             kl_e_step: e.kl,
+            taken_action_weight,
             kl_categorical: m.kl_categorical,
             kl_mean: m.kl_mean,
             kl_std: m.kl_std,

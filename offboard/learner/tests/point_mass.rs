@@ -190,8 +190,9 @@ fn sac_x_with_rhpo_learns_to_reach_the_goal_and_a_random_policy_does_not() {
 /// A one-step bandit whose every task pays 1 only for actions within 0.1 of 0.8 in both
 /// dimensions (a target a policy sampling around its starting mean of about 0 with σ = 0.5
 /// hits about once in 500 draws), learned from replay alone: 200 expert steps at 0.8 with
-/// noise of σ = 0.03 and 200 uniformly random steps. The goal policy's mean after `updates`.
-fn bandit_mean(e_step_taken_action: bool, updates: usize, seed: u64) -> Vec<f32> {
+/// noise of σ = 0.03 and 200 uniformly random steps. The goal policy's mean after `updates`,
+/// and the goal task's E-step weight on the replayed actions, averaged over the last 100 updates.
+fn bandit(e_step_taken_action: bool, updates: usize, seed: u64) -> (Vec<f32>, f64) {
     const SIGMA: f32 = 0.03;
     let pays = |a: &[f32]| a.iter().all(|x| (x - 0.8).abs() < 0.1);
     let config = LearnerConfig { e_step_taken_action, segment_length: 1, min_replay: 1, ..small_config() };
@@ -218,11 +219,17 @@ fn bandit_mean(e_step_taken_action: bool, updates: usize, seed: u64) -> Vec<f32>
             next_observation: vec![0.0, 0.0],
         });
     }
-    for _ in 0..updates {
-        agent.update().expect("replay is full enough");
+    let late = updates.min(100);
+    let mut late_weight = 0.0;
+    for update in 0..updates {
+        let metrics = agent.update().expect("replay is full enough");
+        if update >= updates - late {
+            late_weight += metrics.taken_action_weight[GOAL] / late as f64;
+        }
     }
     let snapshot = agent.agent.snapshot().unwrap();
-    snapshot.act(&[0.0, 0.0], GOAL, ActMode::Mean, &mut SmallRng::seed_from_u64(0)).unwrap().action
+    let mean = snapshot.act(&[0.0, 0.0], GOAL, ActMode::Mean, &mut SmallRng::seed_from_u64(0)).unwrap().action;
+    (mean, late_weight)
 }
 
 #[test]
@@ -232,12 +239,18 @@ fn replayed_actions_in_the_e_step_pull_the_policy_to_a_good_action_it_rarely_sam
     // updates. Measured (seeds 31, 41, 51, 800 updates): nearer 0.8 in every dimension with
     // them, by 0.02 to 0.07; 0.80 from [0.8, 0.8] against 0.90 for seed 31.
     let distance = |mean: &[f32]| mean.iter().map(|x| (x - 0.8).powi(2)).sum::<f32>().sqrt();
-    let (with, without) = (bandit_mean(true, 800, 31), bandit_mean(false, 800, 31));
+    let ((with, weight), (without, no_weight)) = (bandit(true, 800, 31), bandit(false, 800, 31));
     eprintln!("the goal policy's mean after 800 updates: {with:?} with the replayed actions, {without:?} without");
     assert!(
         distance(&with) < distance(&without) - 0.05,
         "with the replayed actions the mean {with:?} is not nearer the expert's [0.8, 0.8] than {without:?}"
     );
+    // Half the replayed actions pay where the policy's samples rarely do: the E-step gives the
+    // replayed action more than a uniform share of each state's weight, and updates.csv says so.
+    let uniform = 1.0 / (small_config().action_samples + 1) as f64;
+    eprintln!("the replayed action's E-step weight over the last 100 updates: {weight:.4} (uniform {uniform:.4})");
+    assert!(weight > 1.5 * uniform, "the replayed actions took {weight} of the E-step's weight, uniform is {uniform}");
+    assert_eq!(no_weight, 0.0, "without the option the replayed action is not weighed");
 }
 
 #[test]

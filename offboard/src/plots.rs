@@ -2,7 +2,8 @@
 //! moving mean over 50 episodes (`rewards.png`), and how often the scheduler chose each intention,
 //! over the same window (`intentions.png`); and from its `updates.csv` (when it has rows) the
 //! learner's own figures in `updates.png`: the critic's loss and mean Retrace target, the
-//! temperatures, every M-step KL as a fraction of its bound, the KL multipliers, and the policy's
+//! temperatures, the E-step's KLs as a fraction of their bound, its weight on the replayed
+//! actions, every M-step KL as a fraction of its bound, the KL multipliers, and the policy's
 //! standard deviations.
 //!
 //! Text is drawn with DejaVu Sans from the system (Debian's fonts-dejavu-core), through plotters'
@@ -169,20 +170,30 @@ fn plot_updates(run: &Path) -> Result<Option<PathBuf>, Error> {
         columns.iter().filter(|(n, _)| n.starts_with(prefix)).map(|(n, v)| (&n[prefix.len()..], against(v))).collect()
     };
     // Each KL divided by its bound: 1 is the bound.
-    let mut kls = Vec::new();
-    for (kind, bound) in [("categorical", "epsilon_categorical"), ("mean", "epsilon_mean"), ("std", "epsilon_std")] {
+    let over_bound = |prefix: &str, bound: &str| -> Vec<Series> {
         let bound = column(bound).unwrap_or_default();
-        for (name, values) in columns.iter().filter(|(n, _)| n.starts_with(&format!("kl_{kind}_"))) {
-            let ratio: Vec<f64> = values.iter().zip(bound).map(|(kl, b)| kl / b).collect();
-            kls.push((name.as_str(), against(&ratio)));
-        }
-    }
+        columns
+            .iter()
+            .filter(|(n, _)| n.starts_with(prefix))
+            .map(|(n, values)| {
+                (n.as_str(), against(&values.iter().zip(bound).map(|(kl, b)| kl / b).collect::<Vec<_>>()))
+            })
+            .collect()
+    };
+    let e_step_kls = over_bound("kl_e_step_", "epsilon");
+    let kls: Vec<Series> =
+        [("kl_categorical_", "epsilon_categorical"), ("kl_mean_", "epsilon_mean"), ("kl_std_", "epsilon_std")]
+            .into_iter()
+            .flat_map(|(prefix, bound)| over_bound(prefix, bound))
+            .collect();
     let loss = vec![("critic", against(column("critic_loss").unwrap_or_default()))];
     let target = vec![("mean", against(column("mean_target").unwrap_or_default()))];
     let panels = [
         ("Critic loss", "mean squared TD error", loss),
         ("Retrace targets", "mean over the batch and tasks", target),
         ("Temperatures", "η per task", named("temperature_")),
+        ("E-step KLs", "KL / its bound", e_step_kls),
+        ("Replayed actions' E-step weight", "share of a state's weight", named("taken_action_weight_")),
         ("M-step KLs", "KL / its bound", kls),
         ("KL multipliers", "α per constraint", named("alpha_")),
         ("Policy standard deviations", "σ per action dimension", named("policy_std_")),
@@ -192,11 +203,11 @@ fn plot_updates(run: &Path) -> Result<Option<PathBuf>, Error> {
     Ok(Some(path))
 }
 
-/// Charts against the update, three rows of two, into one PNG.
+/// Charts against the update, four rows of two, into one PNG.
 fn draw_panels(path: &Path, panels: &[(&str, &str, Vec<Series>)]) -> Result<(), Error> {
-    let root = BitMapBackend::new(path, (1600, 1500)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1600, 2000)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    for (area, (title, y_label, series)) in root.split_evenly((3, 2)).iter().zip(panels) {
+    for (area, (title, y_label, series)) in root.split_evenly((4, 2)).iter().zip(panels) {
         // One pixel wide: plotters joins thick lines with mitres, which at the sharp turns of
         // these spiky curves reach far past the point (below a loss of zero, into the next panel).
         chart(area, title, "update", y_label, series, 1)?;

@@ -542,20 +542,36 @@ fn encode_quaternion(q: [f64; 4]) -> Result<([u8; 6], u8), Error> {
     if norm2 < 1e-12 {
         return Err(Error::InvalidField("orientation"));
     }
-    let mut largest = 0;
-    for i in 1..4 {
-        if q[i].abs() > q[largest].abs() {
-            largest = i;
+    // The omitted component is rebuilt from the other three, so after quantisation a near tie can
+    // rebuild it just smaller than one sent, and omitting the largest of a decoded orientation
+    // would pick another component. An orientation that some encoding decodes to exactly keeps
+    // that encoding, so every decoded orientation re-encodes to the same bytes; any other omits
+    // its largest component.
+    let largest = largest_component(&q);
+    for other in (0..4).filter(|&i| i != largest) {
+        let data = encode_quaternion_omitting(q, norm2, other)?;
+        if decode_quaternion(&data, other) == q {
+            return Ok((data, other as u8));
         }
     }
-    // Normalise and flip the sign so the omitted component is non-negative (q and −q are one rotation).
+    Ok((encode_quaternion_omitting(q, norm2, largest)?, largest as u8))
+}
+
+/// The index of `q`'s component of largest magnitude, the first of equals.
+fn largest_component(q: &[f64; 4]) -> usize {
+    (1..4).fold(0, |largest, i| if q[i].abs() > q[largest].abs() { i } else { largest })
+}
+
+/// `q` (of squared norm `norm2`) normalised, signed so that component `largest` is non-negative
+/// (q and −q are one rotation), and its other three components quantised.
+fn encode_quaternion_omitting(q: [f64; 4], norm2: f64, largest: usize) -> Result<[u8; 6], Error> {
     let k = if q[largest] < 0.0 { -1.0 } else { 1.0 } / sqrt_unit_any(norm2);
     let mut out = [0u8; 6];
     let mut enc = Encoder::default();
     for (slot, i) in (0..4).filter(|&i| i != largest).enumerate() {
         out[2 * slot..2 * slot + 2].copy_from_slice(&enc.i16(q[i] * k, scale::QUATERNION, "orientation")?);
     }
-    Ok((out, largest as u8))
+    Ok(out)
 }
 
 /// Square root of any positive value (scales into [0, 1] by powers of four first).

@@ -165,6 +165,22 @@ fn close(a: &Frame, b: &Frame) -> bool {
     }
 }
 
+#[test]
+fn a_near_tie_of_the_largest_quaternion_components_re_encodes_to_the_same_bytes() {
+    // Found by the round-trip property in CI: omitting the component of largest magnitude
+    // (−0.61951527) rebuilt it as just smaller than the one sent (0.61950674), and the decoded
+    // orientation re-encoded with the other one omitted.
+    let f = Frame::PegOrientation {
+        orientation: [0.48209151038540904, 0.0, 0.6195067438418402, -0.6195152701498127],
+        tick: 0,
+        tracked: false,
+    };
+    let raw = f.encode().unwrap();
+    let back = Frame::decode(&raw).unwrap();
+    assert!(close(&f, &back), "{f:?} came back as {back:?}");
+    assert_eq!(back.encode().unwrap(), raw);
+}
+
 proptest! {
     #[test]
     fn every_frame_type_roundtrips(f in frame()) {

@@ -37,6 +37,8 @@
 //!
 //! The omitted quaternion component is the largest in magnitude and is made non-negative, so it is
 //! recovered as `sqrt(1 − a² − b² − c²)`; each of the other three is at most 1/√2 in magnitude.
+//! One exception keeps decoding canonical: an orientation that is exactly the decoding of a frame
+//! that omitted another component (a near tie of the two largest) is sent as that frame again.
 //!
 //! # One tick on the bus
 //!

@@ -534,8 +534,9 @@ fn orientation_from_byte(b: u8) -> Result<OrientationRequest, Error> {
     }
 }
 
-/// Encodes a unit quaternion `[w, x, y, z]` as its three smallest components and the index of the
-/// largest; returns the six data bytes and the index.
+/// Encodes a unit quaternion `[w, x, y, z]` as three components and the index of the omitted one,
+/// the largest but for the near-tie exception of the module's doc; returns the six data bytes and
+/// the index.
 fn encode_quaternion(q: [f64; 4]) -> Result<([u8; 6], u8), Error> {
     if q.iter().any(|c| !c.is_finite()) {
         return Err(Error::NotFinite("orientation"));

@@ -22,6 +22,9 @@ def full_episodes(path, first, ticks):
     """The rows from episode `first` on whose replay count grew by `ticks` (not stopped)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
+    missing = {"episode", "replay", "intentions", *TASKS} - set(rows[0] if rows else {})
+    if missing:
+        raise ValueError(f"no column {', '.join(sorted(missing))} (a SAC-X run's metrics.csv has them)")
     kept = []
     for before, row in zip(rows, rows[1:]):
         if int(row["episode"]) < first:
@@ -34,9 +37,11 @@ def full_episodes(path, first, ticks):
 def slope(xs, ys):
     """Least-squares slope of ys on xs with its standard error, or None where xs do not vary."""
     n = len(xs)
+    if n < 3:
+        return None
     mx, my = sum(xs) / n, sum(ys) / n
     sxx = sum((x - mx) ** 2 for x in xs)
-    if n < 3 or sxx == 0:
+    if sxx == 0:
         return None
     b = sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx
     residual = sum((y - my - b * (x - mx)) ** 2 for x, y in zip(xs, ys))
@@ -54,13 +59,16 @@ def main():
     except (OSError, KeyError, ValueError) as error:
         sys.exit(f"{args.metrics}: {error}")
     print(f"{len(rows)} full episodes from episode {args.first}")
+    if not rows:
+        return
+    segments = sum(len(row["intentions"].split("+")) for row in rows)
     print("task     share  mean return  slope per segment (± s.e.)")
     for task in TASKS:
         counts = [row["intentions"].split("+").count(task) for row in rows]
         returns = [float(row[task]) for row in rows]
-        share = sum(counts) / (3 * len(rows)) if rows else 0.0
+        share = sum(counts) / segments
         fit = slope(counts, returns)
-        mean = sum(returns) / len(returns) if returns else float("nan")
+        mean = sum(returns) / len(returns)
         text = "n/a" if fit is None else f"{fit[0]:+7.1f} ± {fit[1]:.1f}"
         print(f"{task:<8} {share:5.2f} {mean:12.1f}  {text}")
 

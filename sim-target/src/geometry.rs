@@ -6,8 +6,10 @@
 //! star in the "right" orientation and one lying on a ±y face is 30° off.
 //!
 //! The socket: a wall with a star hole whose axis is horizontal, offset outward by the clearance,
-//! made of 12 convex prisms (one per star edge: the wedge between two star vertices, outside the
-//! edge, inside the wall's rectangle).
+//! made of 6 convex prisms (one per valley of the star: the material between the rays through
+//! the two points beside it, outside the star's two edges there, inside the wall's rectangle).
+//! The material is convex at a valley, so 6 pieces suffice; each is half as many collision pairs
+//! for the tip as one prism per edge.
 
 use std::f32::consts::{FRAC_PI_3, FRAC_PI_6};
 
@@ -79,11 +81,11 @@ pub fn peg_shapes() -> Vec<(Pose, SharedShape)> {
     shapes
 }
 
-/// The wall around the hole as 12 convex prisms, in the hole frame: hole axis along +y (depth
+/// The wall around the hole as 6 convex prisms, in the hole frame: hole axis along +y (depth
 /// from 0 at the front face to `HOLE_DEPTH`), the star in the x–z plane with its points at
 /// k·60° from +x towards +z, the wall spanning `x_range` × `z_range` around the hole centre.
 pub fn socket_shapes(x_range: [f32; 2], z_range: [f32; 2]) -> Vec<(Pose, SharedShape)> {
-    // Hole outline (clearance added), as (x, z) with points at k·60° from +x.
+    // Hole outline (clearance added), as (x, z): points at even indices, valleys at odd ones.
     let outline: [(f32, f32); 12] = std::array::from_fn(|i| {
         let radius = if i % 2 == 0 { STAR_POINT_RADIUS + HOLE_CLEARANCE } else { STAR_VALLEY_RADIUS + HOLE_CLEARANCE };
         let a = i as f32 * FRAC_PI_6;
@@ -91,26 +93,22 @@ pub fn socket_shapes(x_range: [f32; 2], z_range: [f32; 2]) -> Vec<(Pose, SharedS
     });
     let rectangle =
         [(x_range[0], z_range[0]), (x_range[1], z_range[0]), (x_range[1], z_range[1]), (x_range[0], z_range[1])];
-    let mut shapes = Vec::with_capacity(12);
-    for i in 0..12 {
-        let a = outline[i];
-        let b = outline[(i + 1) % 12];
-        // The wedge between the rays through a and b, clipped to the rectangle, minus the star.
-        let far = 1e4;
-        let ray = |p: (f32, f32)| {
-            let n = (p.0 * p.0 + p.1 * p.1).sqrt();
-            (p.0 / n * far, p.1 / n * far)
-        };
-        let wedge = [a, ray(a), ray(b), b];
-        let polygon = clip_convex(&wedge, &rectangle);
-        let mut points = Vec::with_capacity(polygon.len() * 2);
-        for &(x, z) in &polygon {
-            points.push(Vector::new(x, 0.0, z));
-            points.push(Vector::new(x, HOLE_DEPTH, z));
-        }
-        shapes.push((Pose::IDENTITY, SharedShape::convex_hull(&points).expect("wall prisms are non-degenerate")));
-    }
-    shapes
+    let far = 1e4;
+    let ray = |p: (f32, f32)| {
+        let n = (p.0 * p.0 + p.1 * p.1).sqrt();
+        (p.0 / n * far, p.1 / n * far)
+    };
+    (0..6)
+        .map(|k| {
+            let (a, valley, b) = (outline[2 * k], outline[2 * k + 1], outline[(2 * k + 2) % 12]);
+            // Between the rays through the points a and b, clipped to the rectangle, minus the star.
+            let piece = [a, ray(a), ray(b), b, valley];
+            let polygon = clip_convex(&piece, &rectangle);
+            let points: Vec<Vector> =
+                polygon.iter().flat_map(|&(x, z)| [Vector::new(x, 0.0, z), Vector::new(x, HOLE_DEPTH, z)]).collect();
+            (Pose::IDENTITY, SharedShape::convex_hull(&points).expect("wall prisms are non-degenerate"))
+        })
+        .collect()
 }
 
 /// Sutherland–Hodgman: the part of convex polygon `subject` inside convex polygon `clip` (both
@@ -158,6 +156,7 @@ pub const STAR_PITCH: f32 = FRAC_PI_3;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rapier3d::parry::query::PointQuery;
 
     #[test]
     fn clipping_a_wedge_to_a_square() {
@@ -169,6 +168,30 @@ mod tests {
         // The quadrilateral (1,0)-(10,0)-(10,10)-(1,1) by the shoelace formula.
         assert!((area - 49.5).abs() < 1e-3, "{area}");
         assert!(p.iter().all(|&(x, z)| x.abs() <= 10.0 + 1e-4 && z.abs() <= 10.0 + 1e-4));
+    }
+
+    #[test]
+    fn socket_pieces_fill_the_wall_but_the_hole() {
+        let pieces = socket_shapes([-70.0, 70.0], [-190.0, 70.0]);
+        assert_eq!(pieces.len(), 6);
+        let volume: f32 = pieces.iter().map(|(_, s)| s.mass_properties(1.0).mass()).sum();
+        // The star: 12 triangles from the centre, each between a point and a valley 30° apart.
+        let (point, valley) = (STAR_POINT_RADIUS + HOLE_CLEARANCE, STAR_VALLEY_RADIUS + HOLE_CLEARANCE);
+        let star = 12.0 * 0.5 * point * valley * FRAC_PI_6.sin();
+        let expected = (140.0 * 260.0 - star) * HOLE_DEPTH;
+        assert!((volume - expected).abs() < expected * 1e-4, "{volume} mm³ vs {expected}");
+        // The pieces meet only on their faces: the hole's centre and a point just inside a star
+        // point are in none, a point just outside a valley is in one.
+        let inside = |x: f32, z: f32| {
+            pieces
+                .iter()
+                .filter(|(_, s)| s.as_convex_polyhedron().unwrap().contains_local_point(Vector::new(x, 15.0, z)))
+                .count()
+        };
+        assert_eq!(inside(0.0, 0.0), 0);
+        assert_eq!(inside(point - 0.1, 0.0), 0);
+        let v = FRAC_PI_6;
+        assert_eq!(inside((valley + 0.1) * v.cos(), (valley + 0.1) * v.sin()), 1);
     }
 
     #[test]

@@ -135,17 +135,17 @@ fn integration_parameters(config: &CellConfig) -> IntegrationParameters {
     }
 }
 
-fn primitive_collider(pose: &Isometry3<f64>, primitive: Primitive) -> ColliderBuilder {
+/// A URDF collision primitive as a shape in its body's frame.
+fn primitive_shape(pose: &Isometry3<f64>, primitive: Primitive) -> (Pose, SharedShape) {
     let local = to_sim_pose(pose);
-    let builder = match primitive {
-        Primitive::Sphere { radius } => ColliderBuilder::ball((radius * MM) as f32).position(local),
+    match primitive {
+        Primitive::Sphere { radius } => (local, SharedShape::ball((radius * MM) as f32)),
         // Rapier's cylinders run along y, URDF's along z.
-        Primitive::Cylinder { radius, length } => {
-            ColliderBuilder::cylinder((length * MM / 2.0) as f32, (radius * MM) as f32)
-                .position(local * Pose::from_rotation(Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)))
-        }
-    };
-    builder.collision_groups(groups::ARM_LINKS)
+        Primitive::Cylinder { radius, length } => (
+            local * Pose::from_rotation(Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)),
+            SharedShape::cylinder((length * MM / 2.0) as f32, (radius * MM) as f32),
+        ),
+    }
 }
 
 /// Builds the whole cell: scenery, arm at `link_poses`, gripper open, peg at `peg_pose`.
@@ -211,7 +211,10 @@ pub(crate) fn build(
 
     // Arm links: one kinematic body per moving link (and the base), carrying its fixed children
     // up to the sensor; the gripper past the sensor is built below.
+    // Each body's primitives go in one compound: its bounding box then follows the body with one
+    // transform a step, where a cylinder of its own needs six support-point queries.
     let mut link_bodies = Vec::new();
+    let mut link_shapes: Vec<Vec<(Pose, SharedShape)>> = Vec::new();
     let mut carrier = 0;
     let mut wrist_body = None;
     for (i, link) in model.links.iter().enumerate().take(model.sensor_link + 1) {
@@ -219,14 +222,20 @@ pub(crate) fn build(
             carrier = i;
             let body = w.insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_sim_pose(&link_poses[i])));
             link_bodies.push((i, body));
+            link_shapes.push(Vec::new());
         }
         let body = link_bodies.last().map(|&(_, b)| b).expect("the base link has a body");
         let relative = link_poses[carrier].inverse() * link_poses[i];
-        for (pose, primitive) in &link.collisions {
-            w.insert_collider(primitive_collider(&(relative * pose), *primitive), Some(body));
-        }
+        let shapes = link_shapes.last_mut().expect("the base link has a body");
+        shapes.extend(link.collisions.iter().map(|(pose, primitive)| primitive_shape(&(relative * pose), *primitive)));
         if i == model.sensor_link {
             wrist_body = Some((body, relative));
+        }
+    }
+    for (&(_, body), shapes) in link_bodies.iter().zip(link_shapes) {
+        if !shapes.is_empty() {
+            let compound = ColliderBuilder::new(SharedShape::compound(shapes)).collision_groups(groups::ARM_LINKS);
+            w.insert_collider(compound, Some(body));
         }
     }
     let (wrist_body, sensor_in_wrist) = wrist_body.expect("the chain reaches the sensor");

@@ -8,8 +8,8 @@
 //! The socket: a wall with a star hole whose axis is horizontal, offset outward by the clearance,
 //! made of 6 convex prisms (one per valley of the star: the material between the rays through
 //! the two points beside it, outside the star's two edges there, inside the wall's rectangle).
-//! The material is convex at a valley, so 6 pieces suffice; each is half as many collision pairs
-//! for the tip as one prism per edge.
+//! The material is convex at a valley, so 6 pieces suffice, and the tip has half the pairs to
+//! test that one prism per star edge gave it.
 
 use std::f32::consts::{FRAC_PI_3, FRAC_PI_6};
 

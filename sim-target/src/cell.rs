@@ -15,6 +15,7 @@ use crate::geometry;
 use crate::gripper::{GripperCommand, GripperDrive, GripperReading};
 use crate::scene::Part;
 use crate::world::{self, Bodies, MM, Shapes, to_si_pose, to_sim_pose};
+use crate::wrench;
 
 /// How to reset the cell.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -133,7 +134,11 @@ impl Cell {
         model.link_poses(&posture, &mut link_poses);
         let (world, bodies) = world::build(&config, &model, &shapes, &link_poses, &Isometry3::identity());
         let drives = JointDrives::new(model.limits, posture, config.arm.max_acceleration);
-        let gripper = GripperDrive::new(config.gripper.default_force, config.gripper.max_stroke_speed);
+        let gripper = GripperDrive::new(
+            config.gripper.default_force,
+            config.gripper.max_stroke_speed,
+            config.gripper.finger_mass,
+        );
         let sensor_window = ((SENSOR_PERIOD / config.physics.dt).round() as u32).max(1);
         let mut cell = Self {
             config,
@@ -180,7 +185,11 @@ impl Cell {
         (self.world, self.bodies) = world::build(&self.config, &self.model, &self.shapes, &self.link_poses, &peg);
         self.drives = JointDrives::new(self.model.limits, posture, self.config.arm.max_acceleration);
         self.springs = None;
-        self.gripper = GripperDrive::new(self.config.gripper.default_force, self.config.gripper.max_stroke_speed);
+        self.gripper = GripperDrive::new(
+            self.config.gripper.default_force,
+            self.config.gripper.max_stroke_speed,
+            self.config.gripper.finger_mass,
+        );
         self.noise = ChaCha8Rng::seed_from_u64(rng.random());
         self.tare = [0.0; 6];
         self.raw = [0.0; 6];
@@ -281,12 +290,17 @@ impl Cell {
         for &(link, body) in &self.bodies.links {
             self.world.bodies[body].set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
         }
-        self.gripper.drive(&mut self.world, &self.bodies, dt);
+        // The palm is rigid on the wrist, at the sensor frame.
+        let sensor = to_sim_pose(&self.link_poses[self.model.sensor_link]);
+        self.world.bodies[self.bodies.palm].set_next_kinematic_position(sensor);
+        let before = wrench::tool_velocities(&self.world, &self.bodies);
+        let touching = self.gripper_touching();
+        self.gripper.drive(&mut self.world, &self.bodies, dt, touching);
         let physics = &self.config.physics;
         let iterations = if steps > 1 {
             // Substeps no longer than configured (the margin keeps 10 ms / 1 ms at 10).
             (dt / physics.coarse_substep - 1e-9).ceil().max(1.0) as u32
-        } else if self.interacting() {
+        } else if touching || self.peg_moving() {
             physics.solver_iterations
         } else {
             physics.idle_solver_iterations
@@ -296,7 +310,8 @@ impl Cell {
         self.world.step();
         let substeps = f64::from(iterations);
         self.gripper.measure(&self.world, &self.bodies, dt, substeps);
-        self.sample_wrist(dt, substeps, steps);
+        let load = wrench::wrist_load(&self.world, &self.bodies, &before, dt);
+        self.sample_wrist(load, steps);
         for _ in 0..steps {
             self.deflect(base);
             self.time += base;
@@ -370,14 +385,9 @@ impl Cell {
         peg.linvel().length() > 1.0 || peg.angvel().length() > 0.05
     }
 
-    /// Reads the palm's fixed joint: the load the tool puts on the sensor, in the sensor frame.
-    /// `steps` is how many configured physics steps the sample stands for in the sensor's window.
-    fn sample_wrist(&mut self, dt: f64, substeps: f64, steps: u32) {
-        let impulses = self.world.impulse_joints.get(self.bodies.wrist).map_or([0.0; 6], |j| j.impulses);
-        let to_force = substeps / dt / MM; // kg·mm/s → N
-        let to_torque = substeps / dt / (MM * MM); // kg·mm²/s → N·m
-        let sample: [f64; 6] =
-            std::array::from_fn(|i| f64::from(impulses[i]) * if i < 3 { to_force } else { to_torque });
+    /// Takes the last physics step's wrist load (sensor frame, SI) into the sensor's window.
+    /// `steps` is how many configured physics steps the sample stands for in the window.
+    fn sample_wrist(&mut self, sample: [f64; 6], steps: u32) {
         self.step_load = sample;
         let (sum, n) = &mut self.window;
         for (s, v) in sum.iter_mut().zip(sample) {

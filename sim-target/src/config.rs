@@ -56,8 +56,9 @@ pub struct PhysicsConfig {
     /// its springs follow the wrist's load every step (with coarse steps the compliant arm
     /// strayed 0.28 mm from the rigid one's path in free air).
     pub coarse_free_motion: bool,
-    /// Length of a coarse step's solver substeps, s (0.1–10 ms). 1 ms: at 5 ms the palm's joint
-    /// to the wrist read tens of newtons in free air.
+    /// Length of a coarse step's solver substeps, s (0.1–10 ms). 1 ms: at 5 ms the wrist read
+    /// tens of newtons in free air (measured while the palm hung on a joint to the wrist, before
+    /// 2026-12-24).
     pub coarse_substep: f64,
     /// Natural frequency of contacts between moving bodies, Hz.
     pub contact_frequency: f64,

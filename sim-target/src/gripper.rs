@@ -1,4 +1,4 @@
-//! The 2F-85's drive and readings, and the wrist wrench from the palm's fixed joint.
+//! The 2F-85's drive and readings.
 //!
 //! Like the real gripper, the drive follows a position request with a force limit: the velocity
 //! command moves the requested opening (at most the stroke speed), which is kept within a few
@@ -43,6 +43,20 @@ const STALLED_RATE: f64 = 0.005;
 
 /// Time constant of the finger velocity's low-pass filter, s.
 const RATE_FILTER: f64 = 0.01;
+
+/// The fastest a finger may move (mm/s) and still stop within `error` (mm) at its force
+/// limit's `deceleration` (mm/s²): √(2 a e).
+///
+/// While the fingers touch nothing, each one's velocity target is held to it, so a finger far
+/// from its request brakes in time instead of overshooting at the force limit. Without it, a
+/// finger more than 0.05 mm off its request at a 20 N limit is force-limited, and its full
+/// force, switching on the error's sign with a lead under one physics step, made the fingers
+/// swing ±1 mm at 50 Hz in free air on a palm rigid with the wrist. While they touch
+/// something it stays off: it softens the grasp (with it always on, the scripted expert's held
+/// peg jammed in the hole in 41 of 100 episodes with the tip right).
+fn stoppable_speed(deceleration: f64, error: f64) -> f64 {
+    (2.0 * deceleration * error.abs()).sqrt()
+}
 
 /// The opening (m) of a finger angle (rad): linear over the stroke.
 pub fn opening_of_angle(angle: f64) -> f64 {
@@ -91,12 +105,14 @@ pub(crate) struct GripperDrive {
     opening_rate: f64,
     force: f64,
     max_stroke_speed: f64,
+    /// Mass of one finger, kg.
+    finger_mass: f64,
     /// The pair's offset from the palm's centre at the previous step, mm.
     offset: f64,
 }
 
 impl GripperDrive {
-    pub(crate) fn new(default_force: f64, max_stroke_speed: f64) -> Self {
+    pub(crate) fn new(default_force: f64, max_stroke_speed: f64, finger_mass: f64) -> Self {
         Self {
             command: GripperCommand { velocity: 0.0, force_limit: default_force, mode: CommandMode::Hold },
             request: STROKE,
@@ -104,6 +120,7 @@ impl GripperDrive {
             opening_rate: 0.0,
             force: 0.0,
             max_stroke_speed,
+            finger_mass,
             offset: 0.0,
         }
     }
@@ -117,8 +134,9 @@ impl GripperDrive {
         [coordinate(0, -1.0), coordinate(1, 1.0)]
     }
 
-    /// Sets the finger motors for the next physics step of length `dt`.
-    pub(crate) fn drive(&mut self, world: &mut PhysicsWorld, bodies: &Bodies, dt: f64) {
+    /// Sets the finger motors for the next physics step of length `dt`; `touching`: the fingers
+    /// or the palm touch something.
+    pub(crate) fn drive(&mut self, world: &mut PhysicsWorld, bodies: &Bodies, dt: f64, touching: bool) {
         let c = &self.command;
         if c.mode == CommandMode::Velocity {
             self.request += self.request_rate(c.velocity) * dt;
@@ -139,13 +157,17 @@ impl GripperDrive {
         for (i, (joint, coordinate)) in bodies.finger_joints.iter().zip(coordinates).enumerate() {
             // Finger 1 sits on the +y side: it pushes harder when the pair is off towards +y.
             let share = if i == 1 { 1.0 + bias } else { 1.0 - bias };
+            let error = target - coordinate;
+            let velocity = POSITION_GAIN_PER_STEP / dt * error;
+            let velocity = if touching {
+                velocity
+            } else {
+                let stoppable = stoppable_speed(limit * share / self.finger_mass, error);
+                velocity.clamp(-stoppable, stoppable)
+            };
             if let Some(j) = world.impulse_joints.get_mut(*joint, true) {
                 j.data.set_motor_model(JointAxis::LinX, MotorModel::ForceBased);
-                j.data.set_motor_velocity(
-                    JointAxis::LinX,
-                    (POSITION_GAIN_PER_STEP / dt * (target - coordinate)) as f32,
-                    MOTOR_DAMPING,
-                );
+                j.data.set_motor_velocity(JointAxis::LinX, velocity as f32, MOTOR_DAMPING);
                 j.data.set_motor_max_force(JointAxis::LinX, (limit * share) as f32);
             }
         }

@@ -20,6 +20,7 @@ pub mod nodes;
 pub mod scene;
 pub mod truth;
 mod world;
+mod wrench;
 
 pub use cell::{Cell, CellCommand, CellState, ResetOptions, Wrench};
 pub use config::CellConfig;

@@ -48,8 +48,8 @@ pub(crate) fn to_si_pose(p: &Pose) -> Isometry3<f64> {
     )
 }
 
-/// Collision groups: the arm touches only the peg; the gripper touches the peg and the fixed
-/// scenery; the peg touches everything.
+/// Collision groups: the arm and the palm (rigid on the wrist) touch only the peg; the fingers
+/// touch the peg and the fixed scenery; the peg touches everything.
 mod groups {
     use rapier3d::prelude::{Group, InteractionGroups, InteractionTestMode};
 
@@ -60,8 +60,7 @@ mod groups {
 
     pub const SCENERY: InteractionGroups = InteractionGroups::new(STATIC, PEG.union(GRIPPER), InteractionTestMode::And);
     pub const ARM_LINKS: InteractionGroups = InteractionGroups::new(ARM, PEG, InteractionTestMode::And);
-    pub const GRIPPER_PARTS: InteractionGroups =
-        InteractionGroups::new(GRIPPER, PEG.union(STATIC), InteractionTestMode::And);
+    pub const FINGERS: InteractionGroups = InteractionGroups::new(GRIPPER, PEG.union(STATIC), InteractionTestMode::And);
     pub const PEG_BODY: InteractionGroups = InteractionGroups::new(PEG, Group::ALL, InteractionTestMode::And);
 }
 
@@ -104,14 +103,13 @@ impl Shapes {
 pub(crate) struct Bodies {
     /// The kinematic bodies of the arm: the index of the link each one follows, and its handle.
     pub links: Vec<(usize, RigidBodyHandle)>,
-    /// The gripper's palm.
+    /// The gripper's palm: kinematic, following the sensor frame (the wrist link's pose at the
+    /// sensor), so the wrist's load is the tool's momentum and contacts (`crate::wrench`).
     pub palm: RigidBodyHandle,
     /// The fingers: [0] mirrors [1], which is force-limited.
     pub fingers: [RigidBodyHandle; 2],
     /// Prismatic joints palm → finger.
     pub finger_joints: [ImpulseJointHandle; 2],
-    /// Fixed joint wrist link → palm at the sensor frame: its impulses are the wrist wrench.
-    pub wrist: ImpulseJointHandle,
     /// The peg.
     pub peg: RigidBodyHandle,
 }
@@ -216,7 +214,6 @@ pub(crate) fn build(
     let mut link_bodies = Vec::new();
     let mut link_shapes: Vec<Vec<(Pose, SharedShape)>> = Vec::new();
     let mut carrier = 0;
-    let mut wrist_body = None;
     for (i, link) in model.links.iter().enumerate().take(model.sensor_link + 1) {
         if i == 0 || link.joint.is_some() {
             carrier = i;
@@ -224,13 +221,9 @@ pub(crate) fn build(
             link_bodies.push((i, body));
             link_shapes.push(Vec::new());
         }
-        let body = link_bodies.last().map(|&(_, b)| b).expect("the base link has a body");
         let relative = link_poses[carrier].inverse() * link_poses[i];
         let shapes = link_shapes.last_mut().expect("the base link has a body");
         shapes.extend(link.collisions.iter().map(|(pose, primitive)| primitive_shape(&(relative * pose), *primitive)));
-        if i == model.sensor_link {
-            wrist_body = Some((body, relative));
-        }
     }
     for (&(_, body), shapes) in link_bodies.iter().zip(link_shapes) {
         if !shapes.is_empty() {
@@ -238,27 +231,26 @@ pub(crate) fn build(
             w.insert_collider(compound, Some(body));
         }
     }
-    let (wrist_body, sensor_in_wrist) = wrist_body.expect("the chain reaches the sensor");
 
-    // Gripper: palm on a fixed joint at the sensor frame, two fingers on prismatic joints.
+    // Gripper: the palm rigid on the wrist (its own kinematic body at the sensor frame, so the
+    // fingers' joints and the load's reference frame are the palm's), two fingers on prismatic
+    // joints. Like the arm's links, the palm touches only the peg: the fingers reach below it.
     use gripper_geometry as g;
     let sensor = to_sim_pose(&link_poses[model.sensor_link]);
     let palm_volume = 8.0 * g::PALM_HALF[0] * g::PALM_HALF[1] * g::PALM_HALF[2];
     let palm = w
         .insert(
-            RigidBodyBuilder::dynamic().pose(sensor),
+            RigidBodyBuilder::kinematic_position_based().pose(sensor),
             ColliderBuilder::cuboid(g::PALM_HALF[0], g::PALM_HALF[1], g::PALM_HALF[2])
                 .translation(Vector::new(0.0, 0.0, g::PALM_CENTRE_Z))
                 .density((g::GRIPPER_MASS - 2.0 * config.gripper.finger_mass as f32) / palm_volume)
-                .collision_groups(groups::GRIPPER_PARTS),
+                .collision_groups(groups::ARM_LINKS),
         )
         .0;
-    let anchor = to_sim_pose(&sensor_in_wrist);
-    let wrist = w.insert_impulse_joint(wrist_body, palm, FixedJointBuilder::new().local_frame1(anchor).build());
     let finger_half_len = (g::PINCH_Z + g::PAD_HALF_LENGTH - g::FINGER_TOP_Z) / 2.0;
     let finger_centre_z = g::FINGER_TOP_Z + finger_half_len;
     let mut fingers = [palm; 2];
-    let mut finger_joints = [wrist; 2];
+    let mut finger_joints = [ImpulseJointHandle::invalid(); 2];
     for (i, side) in [-1.0f32, 1.0].into_iter().enumerate() {
         let y = side * (g::STROKE / 2.0 + g::PAD_THICKNESS / 2.0);
         let finger = w
@@ -268,7 +260,7 @@ pub(crate) fn build(
                     .translation(Vector::new(0.0, y, finger_centre_z))
                     .mass(config.gripper.finger_mass as f32)
                     .friction(config.gripper.pad_friction as f32)
-                    .collision_groups(groups::GRIPPER_PARTS),
+                    .collision_groups(groups::FINGERS),
             )
             .0;
         // Coordinate 0 = open; closing moves each finger inwards by up to half the stroke.
@@ -288,5 +280,5 @@ pub(crate) fn build(
                 .collision_groups(groups::PEG_BODY),
         )
         .0;
-    (w, Bodies { links: link_bodies, palm, fingers, finger_joints, wrist, peg })
+    (w, Bodies { links: link_bodies, palm, fingers, finger_joints, peg })
 }

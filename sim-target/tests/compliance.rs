@@ -75,7 +75,10 @@ fn in_free_air_the_compliant_arm_follows_its_commands_as_the_rigid_one_does() {
     }
     let path = [Vector3::new(0.0, 0.05, 0.0), Vector3::new(0.03, 0.0, -0.04), Vector3::new(-0.05, -0.02, 0.02)];
     for v in path {
-        // The tool's inertia deflects the arm a little while it speeds up; then it follows.
+        // The tool's inertia deflects the arm a little while it speeds up (0.34 mm at most: the
+        // wrist carries the tool's whole momentum, as `resting.rs` checks; when the wrist was
+        // read from the last solver substep of a joint, it carried 44 % of it and the arm
+        // strayed 0.15 mm); then it follows.
         let mut gap = 0.0;
         for _ in 0..20 {
             for cell in [&mut rigid, &mut compliant] {
@@ -84,8 +87,8 @@ fn in_free_air_the_compliant_arm_follows_its_commands_as_the_rigid_one_does() {
                 cell.step_tick();
             }
             gap = (rigid.pinch_pose().translation.vector - compliant.pinch_pose().translation.vector).norm();
-            assert!(gap < 2e-4, "the pinch points are {:.3} mm apart", gap * 1e3);
+            assert!(gap < 4e-4, "the pinch points are {:.3} mm apart", gap * 1e3);
         }
-        assert!(gap < 5e-5, "after a second at {v:?} m/s the pinch points are {:.3} mm apart", gap * 1e3);
+        assert!(gap < 1e-5, "after a second at {v:?} m/s the pinch points are {:.3} mm apart", gap * 1e3);
     }
 }

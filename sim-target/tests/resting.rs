@@ -90,3 +90,37 @@ fn sensor_noise_has_the_datasheet_spread() {
         assert!((s - expected).abs() < 0.1 * expected, "torque axis {i}: σ = {s}");
     }
 }
+
+/// While the arm speeds up in free air the wrist carries the tool's whole inertia: over the
+/// speed-up the readings add up to the tool's change of momentum (the force on the sensor is
+/// m (g − a); zeroed, its integral is −m Δv).
+#[test]
+fn speeding_up_in_free_air_the_wrist_reads_the_tools_momentum() {
+    /// The 2F-85's mass (datasheet), kg.
+    const TOOL_MASS: f64 = 0.925;
+    let mut cell = common::cell();
+    cell.reset(7, &ResetOptions::default());
+    let c = common::command(&cell, Vector3::new(0.03, 0.04, 0.0), 0.0, 0.0);
+    cell.apply(&c);
+    // 50 ms in 1 ms steps, a reading at the end of each 10 ms sensor window; the drives reach
+    // their velocity within the first window.
+    let mut impulse = Vector3::zeros();
+    let mut last_pinch = cell.pinch_pose().translation.vector;
+    let mut velocity = Vector3::zeros();
+    for step in 1..=50 {
+        cell.physics_step();
+        if step % 10 == 0 {
+            impulse += cell.sensor_pose().rotation * Vector3::from(cell.wrench().force) * 0.01;
+            let pinch = cell.pinch_pose().translation.vector;
+            velocity = (pinch - last_pinch) / 0.01;
+            last_pinch = pinch;
+        }
+    }
+    let expected = -TOOL_MASS * velocity;
+    println!("impulse {impulse:?} N·s, expected {expected:?} N·s (tool at {velocity:?} m/s)");
+    assert!(
+        (impulse - expected).norm() < 0.05 * expected.norm(),
+        "the readings add up to {impulse:?} N·s, the tool's momentum changed by {:?}",
+        -expected
+    );
+}

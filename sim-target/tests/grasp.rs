@@ -43,5 +43,18 @@ fn grasped_peg_stays_in_the_grasp_while_lifted_and_carried() {
     assert!(slip_carry <= 0.002, "slip while carrying {slip_carry} m");
     assert!(slip_total <= 0.002, "slip since the grasp {slip_total} m");
     assert!(cell.peg_pose().translation.vector.z > 0.17, "the peg was not lifted");
+    // Held still, the pads' friction carries the peg: the wrist (zeroed with the gripper empty)
+    // reads the peg's weight, straight down.
+    for _ in 0..20 {
+        cell.apply(&common::command(&cell, Vector3::zeros(), 0.0, 0.0));
+        cell.step_tick();
+    }
+    let volume: f32 = sim_target::geometry::peg_shapes().iter().map(|(_, s)| s.mass_properties(1.0).mass()).sum();
+    let weight = f64::from(volume) * 1e-9 * cell.config().peg.density * 9.81;
+    let load = cell.sensor_pose().rotation * Vector3::from(cell.wrench().force);
+    assert!(
+        (load - Vector3::new(0.0, 0.0, -weight)).norm() < 0.05 * weight,
+        "holding a {weight:.3} N peg still, the wrist reads {load:?} N"
+    );
     println!("slip: {:.3} mm while carrying, {:.3} mm since the grasp", slip_carry * 1e3, slip_total * 1e3);
 }

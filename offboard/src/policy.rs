@@ -150,12 +150,16 @@ impl<L: LearnerEnd> LearnerSession<L> {
                     if request.record {
                         steps.push(Step { observation: obs, action, rewards: r });
                     }
-                    let mut sent = action.map_or(Ok(()), |action| {
-                        self.link.send(&LearnerMsg::Action(ActionMsg { tag: obs.tag, action }))
-                    });
-                    if sent.is_ok() && request.stop_on_success && success.succeeded() && !stopping {
+                    // The stop goes before the action: a lockstep controller that has the action
+                    // has then had the stop too, so the episode ends in this tick whatever the
+                    // link's timing (sent after, it could slip to the next tick).
+                    let mut sent = Ok(());
+                    if request.stop_on_success && success.succeeded() && !stopping {
                         sent = self.link.send(&LearnerMsg::Stop(obs.tag));
                         stopping = true;
+                    }
+                    if let (Ok(()), Some(action)) = (&sent, action) {
+                        sent = self.link.send(&LearnerMsg::Action(ActionMsg { tag: obs.tag, action }));
                     }
                     if let Err(e) = sent {
                         return Err(cut(e.into(), steps, success));

@@ -1,11 +1,13 @@
 //! The main job end to end: controller, cell and scripted expert wired as `peg run` wires them.
 
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use offboard::policy::{EpisodeOutcome, EpisodeRequest, Policy};
 use offboard::rig::{LinkKind, RigConfig, run_episodes};
-use protocol::link::{EndReason, ObservationMsg, OrientationRequest};
+use protocol::link::{ControllerMsg, EndReason, LearnerMsg, ObservationMsg, OrientationRequest};
+use rt_controller::link::{InProcess, LinkEnd, in_process};
 use rt_controller::rt_heap::{self, RtAllocator};
 use rt_controller::runner::TickReport;
 
@@ -121,4 +123,51 @@ fn recorded_episodes_replay_bit_for_bit_and_same_seeds_repeat() {
     let bad = dir.join("tampered.jsonl");
     std::fs::write(&bad, lines.join("\n") + "\n").unwrap();
     assert!(offboard::recording::replay(&bad).is_err());
+}
+
+/// The controller's end of an in-process link on which every message it waited for is
+/// followed by one that is still in flight: the next poll without waiting finds nothing.
+struct InFlightAfterWait {
+    link: InProcess<ControllerMsg, LearnerMsg>,
+    in_flight: bool,
+}
+
+impl LinkEnd<ControllerMsg, LearnerMsg> for InFlightAfterWait {
+    fn send(&mut self, msg: &ControllerMsg) -> Result<(), rt_controller::Error> {
+        self.link.send(msg)
+    }
+
+    fn try_recv(&mut self) -> Result<Option<LearnerMsg>, rt_controller::Error> {
+        if std::mem::take(&mut self.in_flight) { Ok(None) } else { self.link.try_recv() }
+    }
+
+    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<LearnerMsg>, rt_controller::Error> {
+        let msg = self.link.recv_timeout(timeout)?;
+        self.in_flight = msg.is_some();
+        Ok(msg)
+    }
+}
+
+#[test]
+fn a_success_ends_the_lockstep_episode_in_its_tick_however_late_the_learners_messages_arrive() {
+    let config = RigConfig::default();
+    let req = request(11, OrientationRequest::Right, true);
+    let (prompt, _) = run_one(&config, expert(&config, ExpertConfig::default()), req);
+    assert!(prompt.success.succeeded(), "{:?}", prompt.end);
+
+    let (controller_end, learner_end) = in_process(64);
+    let (geometry, digest) = (offboard::rewards::TaskGeometry::of_cell(&config.cell), config.controller.digest());
+    let policy = expert(&config, ExpertConfig::default());
+    let learner = std::thread::spawn(move || {
+        let timeout = Duration::from_secs(30);
+        let mut session = offboard::policy::LearnerSession::connect(learner_end, geometry, digest, timeout).unwrap();
+        session.run_episode(policy().as_mut(), &req).unwrap()
+    });
+    let link = InFlightAfterWait { link: controller_end, in_flight: false };
+    offboard::rig::LockstepRig::new(&config, link).unwrap().serve(|_, _| {}).unwrap();
+    let late = learner.join().unwrap();
+    // The stop reached the controller with the success tick's action, not a tick later.
+    assert_eq!(late.end, prompt.end);
+    assert_eq!(late.steps.len(), prompt.steps.len());
+    assert_eq!(late.end.tag.tick, prompt.success.succeeded_at.unwrap());
 }

@@ -229,12 +229,11 @@ impl JointSprings {
     /// Advances the deflections by `dt` under `load` (torque about each joint, N·m).
     pub fn step(&mut self, load: &[f64; JOINTS], dt: f64) {
         let c = &self.compliance;
-        for j in 0..JOINTS {
+        let joints = self.rate.iter_mut().zip(&mut self.deflection).zip(load);
+        for (j, ((rate, deflection), load)) in joints.enumerate() {
             let (k, d, m) = (c.stiffness[j], c.damping[j], c.inertia[j]);
-            let rate =
-                (self.rate[j] + dt / m * (load[j] - k * self.deflection[j])) / (1.0 + dt * d / m + dt * dt * k / m);
-            self.rate[j] = rate;
-            self.deflection[j] += dt * rate;
+            *rate = (*rate + dt / m * (load - k * *deflection)) / (1.0 + dt * d / m + dt * dt * k / m);
+            *deflection += dt * *rate;
         }
     }
 }

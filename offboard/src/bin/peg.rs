@@ -63,7 +63,7 @@ enum Command {
     /// Run episodes of a policy against the simulated cell.
     Run(RunArgs),
     /// Train an agent on the simulated cell (SAC-X + RHPO, or the MPO baseline).
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Evaluate a trained agent: the policy's mean on the main task, with its flips.
     Eval(EvalArgs),
     /// Serve one cell (the simulated robot and its controller, in lockstep) to learners over
@@ -407,7 +407,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run(args),
-        Command::Train(args) => train(args),
+        Command::Train(args) => train(*args),
         Command::Eval(args) => eval(args),
         Command::Cell(args) => cell(args),
         Command::Keygen { out } => LinkKey::generate(&out).map(|_| outln!("wrote {}", out.display())),

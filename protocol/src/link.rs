@@ -11,7 +11,9 @@
 //!    action in the tick after the observation it answers; an action that arrives later than that is
 //!    stale and dropped (and counted);
 //! 4. the episode ends with [`ControllerMsg::EpisodeEnd`] and its [`EndReason`], after the step limit,
-//!    a safety stop, or the learner's [`LearnerMsg::Stop`].
+//!    a safety stop, or the learner's [`LearnerMsg::Stop`]. A learner that stops after an
+//!    observation sends the stop before that observation's action: a lockstep controller finishes
+//!    the tick as soon as the action is in, so a stop sent after it may be applied a tick late.
 //!
 //! Messages are postcard-encoded into caller buffers; every message type has a `MAX_ENCODED_LEN`
 //! ([`WireMessage`]). On byte streams each message travels in one [`crate::framing`] frame.

@@ -18,7 +18,7 @@ fn config(out: std::path::PathBuf, noise: f32) -> CollectConfig {
 
 #[test]
 fn collected_episodes_carry_their_behaviours_density_and_nothing_is_overwritten() {
-    let out = std::env::temp_dir().join(format!("peg-collect-{}", std::process::id()));
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("collect");
     let _ = std::fs::remove_dir_all(&out);
     let noise = 0.05f32;
     let mut seen = 0;
@@ -71,7 +71,7 @@ fn collected_episodes_carry_their_behaviours_density_and_nothing_is_overwritten(
 
 #[test]
 fn an_episode_the_wrench_limit_stopped_ends_in_a_terminal_state_and_others_do_not() {
-    let out = std::env::temp_dir().join(format!("peg-collect-terminal-{}", std::process::id()));
+    let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("collect-terminal");
     let _ = std::fs::remove_dir_all(&out);
     // At this much noise the expert's fingers soon strike the peg or the floor hard enough.
     let mut config = config(out.clone(), 0.3);
@@ -97,7 +97,7 @@ fn an_episode_the_wrench_limit_stopped_ends_in_a_terminal_state_and_others_do_no
 #[test]
 fn a_noise_that_is_not_positive_is_refused() {
     for noise in [0.0, -0.1, f32::NAN] {
-        let out = std::env::temp_dir().join(format!("peg-collect-bad-{}-{noise}", std::process::id()));
+        let out = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("collect-bad-{noise}"));
         let message = collect(&config(out.clone(), noise), |_| {}).unwrap_err().to_string();
         assert!(message.contains("noise"), "{message}");
         let _ = std::fs::remove_dir_all(&out);

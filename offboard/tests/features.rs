@@ -153,7 +153,7 @@ fn a_checkpoint_for_another_feature_layout_is_refused_and_names_its_file() {
     };
     // The 56-feature layout of earlier builds: 3 ticks of 56.
     let old = Agent::<learner::backend::Train>::new(config, Dims { observation: 168, action: 5 }, 1).unwrap();
-    let dir = std::env::temp_dir().join(format!("peg-features-{}", std::process::id()));
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("features");
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("agent.ckpt");
     offboard::checkpoint::save(&old, &path).unwrap();

@@ -85,7 +85,7 @@ fn start_cell(listen: &str, ticks: &str) -> (Child, String, Receiver<String>) {
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("peg-remote-test-{}-{name}", std::process::id()));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("remote-{name}"));
     let _ = std::fs::remove_dir_all(&dir);
     dir
 }

@@ -10,7 +10,7 @@ use learner::replay_log::ReplayLog;
 use offboard::checkpoint;
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("peg-train-test-{}-{name}", std::process::id()));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("train-{name}"));
     let _ = std::fs::remove_dir_all(&dir);
     dir
 }

@@ -134,11 +134,7 @@ impl Cell {
         model.link_poses(&posture, &mut link_poses);
         let (world, bodies) = world::build(&config, &model, &shapes, &link_poses, &Isometry3::identity());
         let drives = JointDrives::new(model.limits, posture, config.arm.max_acceleration);
-        let gripper = GripperDrive::new(
-            config.gripper.default_force,
-            config.gripper.max_stroke_speed,
-            config.gripper.finger_mass,
-        );
+        let gripper = GripperDrive::new(&config.gripper);
         let sensor_window = ((SENSOR_PERIOD / config.physics.dt).round() as u32).max(1);
         let mut cell = Self {
             config,
@@ -185,11 +181,7 @@ impl Cell {
         (self.world, self.bodies) = world::build(&self.config, &self.model, &self.shapes, &self.link_poses, &peg);
         self.drives = JointDrives::new(self.model.limits, posture, self.config.arm.max_acceleration);
         self.springs = None;
-        self.gripper = GripperDrive::new(
-            self.config.gripper.default_force,
-            self.config.gripper.max_stroke_speed,
-            self.config.gripper.finger_mass,
-        );
+        self.gripper = GripperDrive::new(&self.config.gripper);
         self.noise = ChaCha8Rng::seed_from_u64(rng.random());
         self.tare = [0.0; 6];
         self.raw = [0.0; 6];
@@ -370,7 +362,7 @@ impl Cell {
     /// Whether the palm or a finger touches anything (the peg or the scenery).
     pub fn gripper_touching(&self) -> bool {
         let w = &self.world;
-        [self.bodies.palm, self.bodies.fingers[0], self.bodies.fingers[1]].iter().any(|b| {
+        self.bodies.tool().iter().any(|b| {
             w.bodies[*b]
                 .colliders()
                 .iter()

@@ -10,6 +10,7 @@
 use protocol::can::CommandMode;
 use rapier3d::prelude::*;
 
+use crate::config::GripperConfig;
 use crate::world::{Bodies, MM, gripper_geometry as g};
 
 /// Finger angle at full closure, rad (the 2F-85 driver joint's range).
@@ -112,15 +113,16 @@ pub(crate) struct GripperDrive {
 }
 
 impl GripperDrive {
-    pub(crate) fn new(default_force: f64, max_stroke_speed: f64, finger_mass: f64) -> Self {
+    /// The drive at rest, open, holding.
+    pub(crate) fn new(config: &GripperConfig) -> Self {
         Self {
-            command: GripperCommand { velocity: 0.0, force_limit: default_force, mode: CommandMode::Hold },
+            command: GripperCommand { velocity: 0.0, force_limit: config.default_force, mode: CommandMode::Hold },
             request: STROKE,
             opening: STROKE,
             opening_rate: 0.0,
             force: 0.0,
-            max_stroke_speed,
-            finger_mass,
+            max_stroke_speed: config.max_stroke_speed,
+            finger_mass: config.finger_mass,
             offset: 0.0,
         }
     }

@@ -114,6 +114,13 @@ pub(crate) struct Bodies {
     pub peg: RigidBodyHandle,
 }
 
+impl Bodies {
+    /// The tool past the wrist sensor: the palm, then the two fingers.
+    pub fn tool(&self) -> [RigidBodyHandle; 3] {
+        [self.palm, self.fingers[0], self.fingers[1]]
+    }
+}
+
 fn integration_parameters(config: &CellConfig) -> IntegrationParameters {
     let p = &config.physics;
     IntegrationParameters {

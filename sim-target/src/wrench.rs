@@ -20,17 +20,12 @@ use rapier3d::utils::OrthonormalBasis;
 
 use crate::world::{Bodies, MM, to_si, to_si_pose};
 
-/// The tool's bodies: the palm (kinematic, on the wrist) and the two fingers.
-fn tool(bodies: &Bodies) -> [RigidBodyHandle; 3] {
-    [bodies.palm, bodies.fingers[0], bodies.fingers[1]]
-}
-
 /// Linear (m/s) and angular (rad/s) velocities of the tool's bodies, world frame.
 pub(crate) type ToolVelocities = [(Vector3<f64>, Vector3<f64>); 3];
 
 /// The tool's velocities now (call before a physics step, to difference after it).
 pub(crate) fn tool_velocities(world: &PhysicsWorld, bodies: &Bodies) -> ToolVelocities {
-    tool(bodies).map(|b| {
+    bodies.tool().map(|b| {
         let body = &world.bodies[b];
         (to_si(body.linvel()), angular(body.angvel()))
     })
@@ -45,7 +40,7 @@ pub(crate) fn wrist_load(world: &PhysicsWorld, bodies: &Bodies, before: &ToolVel
     let gravity = to_si(world.gravity);
     let mut force = Vector3::zeros();
     let mut torque = Vector3::zeros();
-    for (handle, (v0, w0)) in tool(bodies).into_iter().zip(before) {
+    for (handle, (v0, w0)) in bodies.tool().into_iter().zip(before) {
         let body = &world.bodies[handle];
         for &c in body.colliders() {
             let Some(collider) = world.colliders.get(c) else { continue };

@@ -286,6 +286,8 @@ impl Cell {
         let sensor = to_sim_pose(&self.link_poses[self.model.sensor_link]);
         self.world.bodies[self.bodies.palm].set_next_kinematic_position(sensor);
         let before = wrench::tool_velocities(&self.world, &self.bodies);
+        // After `before`: the fingers' change of turn rate is this step's, as the palm's is.
+        world::steer_fingers(&mut self.world, &self.bodies, sensor.rotation, dt);
         let touching = self.gripper_touching();
         self.gripper.drive(&mut self.world, &self.bodies, dt, touching);
         let physics = &self.config.physics;

@@ -108,7 +108,8 @@ pub(crate) struct Bodies {
     pub palm: RigidBodyHandle,
     /// The fingers: [0] mirrors [1], which is force-limited.
     pub fingers: [RigidBodyHandle; 2],
-    /// Prismatic joints palm → finger.
+    /// Joints palm → finger: each holds its finger on its axis and drives it along it; the
+    /// finger's rotation follows the palm's ([`steer_fingers`]), not the joint.
     pub finger_joints: [ImpulseJointHandle; 2],
     /// The peg.
     pub peg: RigidBodyHandle,
@@ -118,6 +119,22 @@ impl Bodies {
     /// The tool past the wrist sensor: the palm, then the two fingers.
     pub fn tool(&self) -> [RigidBodyHandle; 3] {
         [self.palm, self.fingers[0], self.fingers[1]]
+    }
+}
+
+/// Turns the fingers with the palm over the next step of `dt` seconds: each finger's angular
+/// velocity takes it from where it is to `palm_next`, the palm's rotation at the step's end.
+/// The fingers' rotations are locked against the solver, so contacts leave that velocity as it
+/// is and the tool turns as one rigid piece, as the real gripper's linkage holds it. (Before
+/// 2026-12-24 three of each prismatic joint's rows held the rotation, rebuilt and solved in
+/// every substep: a tenth of a tick.)
+pub(crate) fn steer_fingers(world: &mut PhysicsWorld, bodies: &Bodies, palm_next: Rotation, dt: f64) {
+    for finger in bodies.fingers {
+        let body = &mut world.bodies[finger];
+        let turn = palm_next * body.rotation().inverse();
+        // The short way round: a quaternion and its negative are the same rotation.
+        let turn = if turn.w < 0.0 { -turn } else { turn }.to_scaled_axis();
+        body.set_angvel(turn / dt as f32, true);
     }
 }
 
@@ -240,8 +257,9 @@ pub(crate) fn build(
     }
 
     // Gripper: the palm rigid on the wrist (its own kinematic body at the sensor frame, so the
-    // fingers' joints and the load's reference frame are the palm's), two fingers on prismatic
-    // joints. Like the arm's links, the palm touches only the peg: the fingers reach below it.
+    // fingers' joints and the load's reference frame are the palm's), two fingers sliding on
+    // joints to it. Like the arm's links, the palm touches only the peg: the fingers reach
+    // below it.
     use gripper_geometry as g;
     let sensor = to_sim_pose(&link_poses[model.sensor_link]);
     let palm_volume = 8.0 * g::PALM_HALF[0] * g::PALM_HALF[1] * g::PALM_HALF[2];
@@ -260,9 +278,11 @@ pub(crate) fn build(
     let mut finger_joints = [ImpulseJointHandle::invalid(); 2];
     for (i, side) in [-1.0f32, 1.0].into_iter().enumerate() {
         let y = side * (g::STROKE / 2.0 + g::PAD_THICKNESS / 2.0);
+        // The fingers turn with the palm (`steer_fingers`), so each joint holds only the two
+        // sideways axes.
         let finger = w
             .insert(
-                RigidBodyBuilder::dynamic().pose(sensor),
+                RigidBodyBuilder::dynamic().pose(sensor).lock_rotations().gyroscopic_forces_enabled(false),
                 ColliderBuilder::cuboid(g::PAD_HALF_WIDTH, g::PAD_THICKNESS / 2.0, finger_half_len)
                     .translation(Vector::new(0.0, y, finger_centre_z))
                     .mass(config.gripper.finger_mass as f32)
@@ -271,7 +291,12 @@ pub(crate) fn build(
             )
             .0;
         // Coordinate 0 = open; closing moves each finger inwards by up to half the stroke.
-        let joint = PrismaticJointBuilder::new(Vector::new(0.0, side, 0.0)).limits([-g::STROKE / 2.0, 0.0]).build();
+        let axis = Vector::new(0.0, side, 0.0);
+        let joint = GenericJointBuilder::new(JointAxesMask::LIN_Y | JointAxesMask::LIN_Z)
+            .local_axis1(axis)
+            .local_axis2(axis)
+            .limits(JointAxis::LinX, [-g::STROKE / 2.0, 0.0])
+            .build();
         finger_joints[i] = w.insert_impulse_joint(palm, finger, joint);
         fingers[i] = finger;
     }

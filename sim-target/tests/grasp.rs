@@ -57,4 +57,10 @@ fn grasped_peg_stays_in_the_grasp_while_lifted_and_carried() {
         "holding a {weight:.3} N peg still, the wrist reads {load:?} N"
     );
     println!("slip: {:.3} mm while carrying, {:.3} mm since the grasp", slip_carry * 1e3, slip_total * 1e3);
+
+    // Turning and tilting the wrist, the fingers turn with the palm under the peg's load, and
+    // the grasp holds.
+    let twist = common::turn_wrist(&mut cell, 10);
+    assert!(twist < 1e-4, "a finger turned {twist:.2e} rad against the palm");
+    assert!(cell.state().gripper.object_detected, "the grasp was lost while the wrist turned");
 }

@@ -124,3 +124,12 @@ fn speeding_up_in_free_air_the_wrist_reads_the_tools_momentum() {
         -expected
     );
 }
+
+/// In free air the fingers turn with the palm as one rigid tool, the wrist turning fast.
+#[test]
+fn the_fingers_turn_with_the_palm() {
+    let mut cell = common::cell();
+    cell.reset(7, &ResetOptions::default());
+    let twist = common::turn_wrist(&mut cell, 40);
+    assert!(twist < 1e-4, "a finger turned {twist:.2e} rad against the palm");
+}

@@ -6,6 +6,7 @@ use nalgebra::{Isometry3, SMatrix, Translation3, UnitQuaternion, Vector3, Vector
 use protocol::can::CommandMode;
 use sim_target::arm::JOINTS;
 use sim_target::gripper::GripperCommand;
+use sim_target::scene::Part;
 use sim_target::{Cell, CellCommand, CellConfig};
 
 pub fn cell() -> Cell {
@@ -88,6 +89,29 @@ pub fn fingers_only(cell: &mut Cell, finger_velocity: f64, ticks: u32) {
         cell.apply(&c);
         cell.step_tick();
     }
+}
+
+/// The largest angle (rad) between either finger's rotation and the palm's.
+pub fn finger_twist(cell: &Cell) -> f64 {
+    let palm = cell.part_pose(Part::Palm).rotation;
+    (0..2).map(|k| cell.part_pose(Part::Finger(k)).rotation.angle_to(&palm)).fold(0.0, f64::max)
+}
+
+/// Turns the wrist's last two joints at 0.5 and 1 rad/s for `ticks` ticks, the fingers closing
+/// (holding whatever they hold). Returns the largest finger twist ([`finger_twist`]) at the end
+/// of any tick.
+pub fn turn_wrist(cell: &mut Cell, ticks: u32) -> f64 {
+    let mut joint_velocity = [0.0; JOINTS];
+    joint_velocity[JOINTS - 2] = 0.5;
+    joint_velocity[JOINTS - 1] = 1.0;
+    let gripper = GripperCommand { velocity: 1.0, force_limit: 20.0, mode: CommandMode::Velocity };
+    let mut worst: f64 = 0.0;
+    for _ in 0..ticks {
+        cell.apply(&CellCommand { joint_velocity, joint_mode: CommandMode::Velocity, gripper });
+        cell.step_tick();
+        worst = worst.max(finger_twist(cell));
+    }
+    worst
 }
 
 /// The gripper's yaw: the angle of its x axis in the world x–y plane.

@@ -85,12 +85,7 @@ pub fn peg_shapes() -> Vec<(Pose, SharedShape)> {
 /// from 0 at the front face to `HOLE_DEPTH`), the star in the x–z plane with its points at
 /// k·60° from +x towards +z, the wall spanning `x_range` × `z_range` around the hole centre.
 pub fn socket_shapes(x_range: [f32; 2], z_range: [f32; 2]) -> Vec<(Pose, SharedShape)> {
-    // Hole outline (clearance added), as (x, z): points at even indices, valleys at odd ones.
-    let outline: [(f32, f32); 12] = std::array::from_fn(|i| {
-        let radius = if i % 2 == 0 { STAR_POINT_RADIUS + HOLE_CLEARANCE } else { STAR_VALLEY_RADIUS + HOLE_CLEARANCE };
-        let a = i as f32 * FRAC_PI_6;
-        (radius * a.cos(), radius * a.sin())
-    });
+    let outline = hole_outline();
     let rectangle =
         [(x_range[0], z_range[0]), (x_range[1], z_range[0]), (x_range[1], z_range[1]), (x_range[0], z_range[1])];
     let far = 1e4;
@@ -139,6 +134,35 @@ fn clip_convex(subject: &[(f32, f32)], clip: &[(f32, f32)]) -> Vec<(f32, f32)> {
         }
     }
     out
+}
+
+/// The hole's outline (clearance added) in the hole frame, as (x, z): points at even indices,
+/// valleys at odd ones.
+pub fn hole_outline() -> [(f32, f32); 12] {
+    star_outline(STAR_POINT_RADIUS + HOLE_CLEARANCE, STAR_VALLEY_RADIUS + HOLE_CLEARANCE)
+}
+
+/// The least distance between the tip's star and the hole's walls, mm, with the tip on the
+/// hole's axis and its points in the hole's points. It is measured square to the walls, so it
+/// is less than the radial [`HOLE_CLEARANCE`].
+pub fn aligned_tip_clearance() -> f32 {
+    let tip = star_outline(STAR_POINT_RADIUS, STAR_VALLEY_RADIUS);
+    let hole = hole_outline();
+    // The outlines do not cross, so the least distance is from a vertex of one to an edge of
+    // the other.
+    let to_edges = |p: (f32, f32), outline: &[(f32, f32); 12]| {
+        (0..12).map(|j| distance_to_segment(p, outline[j], outline[(j + 1) % 12])).fold(f32::INFINITY, f32::min)
+    };
+    let from_tip = tip.iter().map(|&p| to_edges(p, &hole));
+    let from_hole = hole.iter().map(|&p| to_edges(p, &tip));
+    from_tip.chain(from_hole).fold(f32::INFINITY, f32::min)
+}
+
+/// The distance from `p` to the segment `a`–`b`, in a plane.
+fn distance_to_segment(p: (f32, f32), a: (f32, f32), b: (f32, f32)) -> f32 {
+    let (dx, dz) = (b.0 - a.0, b.1 - a.1);
+    let t = (((p.0 - a.0) * dx + (p.1 - a.1) * dz) / (dx * dx + dz * dz)).clamp(0.0, 1.0);
+    (p.0 - a.0 - t * dx).hypot(p.1 - a.1 - t * dz)
 }
 
 /// The peg's centre of mass in the peg frame, mm: on the long axis, towards the tip.
@@ -192,6 +216,26 @@ mod tests {
         assert_eq!(inside(point - 0.1, 0.0), 0);
         let v = FRAC_PI_6;
         assert_eq!(inside((valley + 0.1) * v.cos(), (valley + 0.1) * v.sin()), 1);
+    }
+
+    #[test]
+    fn the_aligned_tip_clears_the_walls_by_what_a_dense_sampling_finds() {
+        let clearance = aligned_tip_clearance();
+        // Every point of the tip's outline, 200 to an edge, against every edge of the hole's.
+        let tip = star_outline(STAR_POINT_RADIUS, STAR_VALLEY_RADIUS);
+        let hole = hole_outline();
+        let sampled = (0..12)
+            .flat_map(|i| {
+                let (a, b) = (tip[i], tip[(i + 1) % 12]);
+                (0..200).map(move |k| {
+                    let t = k as f32 / 200.0;
+                    (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1))
+                })
+            })
+            .map(|p| (0..12).map(|j| distance_to_segment(p, hole[j], hole[(j + 1) % 12])).fold(f32::INFINITY, f32::min))
+            .fold(f32::INFINITY, f32::min);
+        assert!(clearance <= sampled + 1e-5 && sampled - clearance < 1e-3, "{clearance} mm against {sampled} sampled");
+        assert!(clearance > 0.6 && clearance < HOLE_CLEARANCE, "{clearance} mm");
     }
 
     #[test]

@@ -10,6 +10,7 @@ use rapier3d::prelude::*;
 use crate::arm::{ArmModel, Primitive};
 use crate::config::CellConfig;
 use crate::geometry;
+use crate::peg_socket::PegSocketFilter;
 use crate::scene::Scenery;
 
 /// Millimetres per metre.
@@ -170,14 +171,15 @@ fn primitive_shape(pose: &Isometry3<f64>, primitive: Primitive) -> (Pose, Shared
     }
 }
 
-/// Builds the whole cell: scenery, arm at `link_poses`, gripper open, peg at `peg_pose`.
+/// Builds the whole cell: scenery, arm at `link_poses`, gripper open, peg at `peg_pose`; with
+/// the physics hook its steps need.
 pub(crate) fn build(
     config: &CellConfig,
     model: &ArmModel,
     shapes: &Shapes,
     link_poses: &[Isometry3<f64>],
     peg_pose: &Isometry3<f64>,
-) -> (PhysicsWorld, Bodies) {
+) -> (PhysicsWorld, Bodies, PegSocketFilter) {
     let mut w = PhysicsWorld::new();
     w.gravity = Vector::new(0.0, 0.0, -9810.0);
     w.integration_parameters = integration_parameters(config);
@@ -226,8 +228,10 @@ pub(crate) fn build(
         );
     }
     let hole = to_sim(&Vector3::from(layout.hole_entrance));
+    // The socket's pairs go through the peg–socket filter (`PegSocketFilter`).
     w.insert_collider(
-        fixed(ColliderBuilder::new(shapes.socket.clone()).translation(hole), Scenery::Socket),
+        fixed(ColliderBuilder::new(shapes.socket.clone()).translation(hole), Scenery::Socket)
+            .active_hooks(ActiveHooks::FILTER_CONTACT_PAIRS),
         Some(scenery),
     );
 
@@ -312,5 +316,6 @@ pub(crate) fn build(
                 .collision_groups(groups::PEG_BODY),
         )
         .0;
-    (w, Bodies { links: link_bodies, palm, fingers, finger_joints, peg })
+    let socket_filter = PegSocketFilter::new(peg, hole, w.integration_parameters.prediction_distance());
+    (w, Bodies { links: link_bodies, palm, fingers, finger_joints, peg }, socket_filter)
 }

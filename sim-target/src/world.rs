@@ -102,7 +102,8 @@ impl Shapes {
 
 /// Handles of the bodies the cell drives and reads.
 pub(crate) struct Bodies {
-    /// The kinematic bodies of the arm: the index of the link each one follows, and its handle.
+    /// The arm's bodies, the base's (fixed) and one kinematic body per moving link: the index of
+    /// the link each one follows, and its handle.
     pub links: Vec<(usize, RigidBodyHandle)>,
     /// The gripper's palm: kinematic, following the sensor frame (the wrist link's pose at the
     /// sensor), so the wrist's load is the tool's momentum and contacts (`crate::wrench`).
@@ -245,7 +246,9 @@ pub(crate) fn build(
     for (i, link) in model.links.iter().enumerate().take(model.sensor_link + 1) {
         if i == 0 || link.joint.is_some() {
             carrier = i;
-            let body = w.insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_sim_pose(&link_poses[i])));
+            // The base never moves: fixed, it costs nothing in a step.
+            let builder = if i == 0 { RigidBodyBuilder::fixed() } else { RigidBodyBuilder::kinematic_position_based() };
+            let body = w.insert_body(builder.pose(to_sim_pose(&link_poses[i])));
             link_bodies.push((i, body));
             link_shapes.push(Vec::new());
         }

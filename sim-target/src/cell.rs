@@ -307,6 +307,7 @@ impl Cell {
         };
         self.world.integration_parameters.dt = dt as f32;
         self.world.integration_parameters.num_solver_iterations = iterations as usize;
+        self.socket_filter.set_step(dt);
         self.world.step_with_events(&self.socket_filter, &());
         let substeps = f64::from(iterations);
         self.gripper.measure(&self.world, &self.bodies, dt, substeps);

@@ -11,6 +11,10 @@
 //! - the handle lies wholly in front of the wall (its eight corners do);
 //! - and the tip lies wholly in front of it too, or within the hole with room to the walls.
 //!
+//! The room asked for is the prediction distance plus the farthest any point of the peg can
+//! travel in the step, because continuous collision detection asks the hook too, about the
+//! peg's sweep over the step.
+//!
 //! The tip test: the walls run along the hole's axis, so what matters is where each point of the
 //! tip lies across the hole. Centred on the axis, aligned with it, and its points in the hole's
 //! points, every point of the tip clears the walls by [`geometry::aligned_tip_clearance`]. The
@@ -39,6 +43,10 @@ pub(crate) struct PegSocketFilter {
     margin: f32,
     /// The tip's clearance to the walls when aligned in the hole, mm.
     aligned_clearance: f32,
+    /// The farthest point of the peg from its centre of mass, mm.
+    reach: f32,
+    /// The length of the step about to be taken, s.
+    step: f32,
 }
 
 impl PegSocketFilter {
@@ -50,11 +58,20 @@ impl PegSocketFilter {
             hole,
             margin: prediction_distance + ROUNDING,
             aligned_clearance: geometry::aligned_tip_clearance(),
+            reach: peg_reach(),
+            step: 0.0,
         }
     }
 
-    /// Whether no part of the peg at `pose` (world, mm) is within the margin of the socket.
-    fn clear(&self, pose: &Pose) -> bool {
+    /// Sets the length of the step about to be taken, s.
+    pub(crate) fn set_step(&mut self, dt: f64) {
+        self.step = dt as f32;
+    }
+
+    /// Whether no part of the peg at `pose` (world, mm) is within the margin of the socket, nor
+    /// comes within it by moving up to `travel` (mm).
+    fn clear(&self, pose: &Pose, travel: f32) -> bool {
+        let margin = self.margin + travel;
         let in_hole = |p: Vector| pose.transform_point(p) - self.hole;
         let [hx, hy, hz] = HANDLE_HALF;
         let handle_in_front = (0..8).all(|k| {
@@ -63,7 +80,7 @@ impl PegSocketFilter {
                 if k & 2 == 0 { -hy } else { hy },
                 if k & 4 == 0 { -hz } else { hz },
             );
-            in_hole(corner).y < -self.margin
+            in_hole(corner).y < -margin
         });
         if !handle_in_front {
             return false;
@@ -74,10 +91,10 @@ impl PegSocketFilter {
             let x = if k < 6 { HANDLE_HALF[0] } else { TIP_END_X };
             in_hole(Vector::new(x, STAR_POINT_RADIUS * angle.cos(), STAR_POINT_RADIUS * angle.sin()))
         });
-        if points.iter().all(|p| p.y < -self.margin) {
+        if points.iter().all(|p| p.y < -margin) {
             return true;
         }
-        self.farthest_from_aligned(&points) < self.aligned_clearance - self.margin
+        self.farthest_from_aligned(&points) < self.aligned_clearance - margin
     }
 
     /// How far across the hole any of the tip's star `points` (base then end, hole frame) lies
@@ -107,9 +124,21 @@ impl PegSocketFilter {
 impl PhysicsHooks for PegSocketFilter {
     fn filter_contact_pair(&self, context: &PairFilterContext) -> Option<SolverFlags> {
         let with_peg = context.rigid_body1 == Some(self.peg) || context.rigid_body2 == Some(self.peg);
-        let skip = with_peg && context.bodies.get(self.peg).is_some_and(|peg| self.clear(peg.position()));
+        let skip = with_peg
+            && context.bodies.get(self.peg).is_some_and(|peg| {
+                let travel = (peg.linvel().length() + peg.angvel().length() * self.reach) * self.step;
+                self.clear(peg.position(), travel)
+            });
         if skip { None } else { Some(SolverFlags::default()) }
     }
+}
+
+/// The farthest any point of the peg lies from its centre of mass (on its long axis), mm: a
+/// handle's corner at one end or the other, as far out as any point of the tip.
+fn peg_reach() -> f32 {
+    let com = geometry::peg_center_of_mass();
+    let along = (TIP_END_X - com).max(HANDLE_HALF[0] + com);
+    along.hypot(HANDLE_HALF[1].hypot(HANDLE_HALF[2]))
 }
 
 #[cfg(test)]
@@ -154,7 +183,7 @@ mod tests {
             let tilt = Vector::new(tilt_x, 0.0, tilt_z);
             let pose = peg_pose(end, roll, tilt);
             let distance = query::distance(&pose, peg.as_ref(), &socket_pose, socket.as_ref()).unwrap().distance;
-            if filter.clear(&pose) {
+            if filter.clear(&pose, 0.0) {
                 skipped += 1;
                 assert!(distance > PREDICTION, "skipped at {distance} mm: end {end:?}, roll {roll}, tilt {tilt:?}");
             }
@@ -166,18 +195,23 @@ mod tests {
     }
 
     #[test]
-    fn the_pair_is_skipped_with_the_tip_centred_in_the_hole_at_any_depth_but_not_with_the_handle_at_the_wall() {
+    fn the_pair_is_skipped_with_the_tip_centred_in_the_hole_but_not_at_the_wall_nor_moving_past_its_room() {
         let filter = PegSocketFilter::new(RigidBodyHandle::invalid(), HOLE, PREDICTION);
         for depth in [-10.0, -0.1, 0.0, 10.0, 34.0] {
             for roll in [0.0, STAR_PITCH, -2.0 * STAR_PITCH] {
                 let pose = peg_pose(Vector::new(0.0, depth, 0.0), roll, Vector::ZERO);
-                assert!(filter.clear(&pose), "not skipped at depth {depth} mm, roll {roll}");
+                assert!(filter.clear(&pose, 0.0), "not skipped at depth {depth} mm, roll {roll}");
             }
         }
         // Fully in, the handle meets the wall's face.
-        assert!(!filter.clear(&peg_pose(Vector::new(0.0, 35.0, 0.0), 0.0, Vector::ZERO)));
+        assert!(!filter.clear(&peg_pose(Vector::new(0.0, 35.0, 0.0), 0.0, Vector::ZERO), 0.0));
         // 30° off (a wrong tip) in front of the hole: the tip's end face at the wall.
-        assert!(!filter.clear(&peg_pose(Vector::new(0.0, 0.0, 0.0), STAR_PITCH / 2.0, Vector::ZERO)));
-        assert!(filter.clear(&peg_pose(Vector::new(0.0, -1.0, 0.0), STAR_PITCH / 2.0, Vector::ZERO)));
+        assert!(!filter.clear(&peg_pose(Vector::new(0.0, 0.0, 0.0), STAR_PITCH / 2.0, Vector::ZERO), 0.0));
+        assert!(filter.clear(&peg_pose(Vector::new(0.0, -1.0, 0.0), STAR_PITCH / 2.0, Vector::ZERO), 0.0));
+        // Moving, the peg needs room for its travel in the step too.
+        let centred = peg_pose(Vector::new(0.0, 10.0, 0.0), 0.0, Vector::ZERO);
+        assert!(filter.clear(&centred, 0.05) && !filter.clear(&centred, 0.2));
+        let in_front = peg_pose(Vector::new(0.0, -1.0, 0.0), STAR_PITCH / 2.0, Vector::ZERO);
+        assert!(!filter.clear(&in_front, 0.5));
     }
 }

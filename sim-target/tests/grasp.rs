@@ -1,4 +1,4 @@
-//! Grasping: the peg stays in the grasp while lifted and carried; the gripper detects it.
+//! Grasping: the peg stays in the grasp while lifted, carried and turned; the gripper detects it.
 
 mod common;
 

@@ -26,7 +26,7 @@
 
 use rapier3d::prelude::*;
 
-use crate::geometry::{self, HANDLE_HALF, STAR_POINT_RADIUS, STAR_PITCH, TIP_END_X};
+use crate::geometry::{self, HANDLE_HALF, STAR_PITCH, STAR_POINT_RADIUS, TIP_END_X};
 
 /// Added to the narrow phase's prediction distance for rounding in the world's `f32`, mm.
 const ROUNDING: f32 = 0.02;
@@ -177,7 +177,8 @@ mod tests {
             // within a tenth of that.
             let spread = if k % 2 == 0 { 1.0 } else { 0.1 };
             let mut off = || rng.random_range(-spread..spread);
-            let (x, z, roll_off, tilt_x, tilt_z) = (off() * 0.3, off() * 0.3, off() * 0.035, off() * 0.012, off() * 0.012);
+            let (x, z, roll_off, tilt_x, tilt_z) =
+                (off() * 0.3, off() * 0.3, off() * 0.035, off() * 0.012, off() * 0.012);
             let end = Vector::new(x, rng.random_range(-5.0..40.0), z);
             let roll = rng.random_range(0..6) as f32 * STAR_PITCH + roll_off;
             let tilt = Vector::new(tilt_x, 0.0, tilt_z);

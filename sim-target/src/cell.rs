@@ -283,10 +283,15 @@ impl Cell {
         for _ in 0..steps {
             self.drives.step(base);
         }
+        // Which links take part in this step, from where they are at its start.
+        world::rest_far_links(&mut self.world, &self.bodies, &self.link_poses);
         let q = self.joint_positions();
         self.model.link_poses(&q, &mut self.link_poses);
         for &(link, body) in &self.bodies.links {
-            self.world.bodies[body].set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
+            let body = &mut self.world.bodies[body];
+            if body.is_enabled() {
+                body.set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
+            }
         }
         // The palm is rigid on the wrist, at the sensor frame.
         let sensor = to_sim_pose(&self.link_poses[self.model.sensor_link]);
@@ -333,7 +338,9 @@ impl Cell {
         let w = &self.world;
         let driven =
             self.bodies.links.iter().map(|&(_, body)| body).chain([self.bodies.palm]).chain(self.bodies.fingers);
-        driven.flat_map(|body| w.bodies[body].colliders()).all(|&handle| {
+        // A resting link is farther from the peg than any margin here ([`world::LINK_REST_DISTANCE`]).
+        let in_world = driven.filter(|&body| w.bodies[body].is_enabled());
+        in_world.flat_map(|body| w.bodies[body].colliders()).all(|&handle| {
             let Some(collider) = w.colliders.get(handle) else { return true };
             let Some(body) = collider.parent().and_then(|b| w.bodies.get(b)) else { return true };
             let aabb = collider.compute_aabb();
@@ -477,10 +484,9 @@ impl Cell {
     pub fn part_pose(&self, part: Part) -> Isometry3<f64> {
         let body = match part {
             Part::Scenery(_) => return Isometry3::identity(),
-            Part::Link(i) => match self.bodies.links.iter().find(|(link, _)| *link == i) {
-                Some(&(_, body)) => body,
-                None => return self.link_poses.get(i).copied().unwrap_or_else(Isometry3::identity),
-            },
+            // Where the arm puts it: a link's body follows that pose while it is in the world,
+            // and rests elsewhere while far from the peg ([`world::rest_far_links`]).
+            Part::Link(i) => return self.link_poses.get(i).copied().unwrap_or_else(Isometry3::identity),
             Part::Palm => self.bodies.palm,
             Part::Finger(k) => self.bodies.fingers[k.min(1)],
             Part::Peg => self.bodies.peg,
@@ -504,4 +510,48 @@ fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
     let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The body of link `link`.
+    fn link_handle(cell: &Cell, link: usize) -> rapier3d::prelude::RigidBodyHandle {
+        cell.bodies.links.iter().find(|(l, _)| *l == link).expect("a link with a body").1
+    }
+
+    /// Whether the body of link `link` is in the world, and where it is.
+    fn link_body(cell: &Cell, link: usize) -> (bool, Isometry3<f64>) {
+        let body = &cell.world.bodies[link_handle(cell, link)];
+        (body.is_enabled(), to_si_pose(body.position()))
+    }
+
+    #[test]
+    fn links_far_from_the_peg_rest_out_of_the_world_and_come_back_where_the_arm_puts_them() {
+        let mut cell = Cell::new(CellConfig::default()).expect("the default cell builds");
+        cell.step_tick();
+        // The shoulder's link, high above the basket, and the wrist's last, near the peg or not.
+        let (shoulder, wrist) = (1, cell.bodies.links.last().expect("moving links").0);
+        assert!(!link_body(&cell, shoulder).0, "the shoulder's link is in the world, far from the peg");
+
+        // The peg dropped into the shoulder's link: the link is back in the world where the arm
+        // puts it, and pushes the peg out, farther than it could fall in the reset's settling.
+        let collider = &cell.world.colliders[cell.world.bodies[link_handle(&cell, shoulder)].colliders()[0]];
+        let centre = collider.shape().compute_aabb(&to_sim_pose(&cell.link_poses[shoulder])).center();
+        let inside = Isometry3::from_parts(Translation3::from(world::to_si(centre)), UnitQuaternion::identity());
+        cell.reset(0, &ResetOptions { peg_pose: Some(inside), ..ResetOptions::default() });
+        let (in_world, pose) = link_body(&cell, shoulder);
+        assert!(in_world, "the shoulder's link rests with the peg in it");
+        let expected = cell.link_poses[shoulder];
+        assert!((pose.translation.vector - expected.translation.vector).norm() < 1e-6, "{pose:?} vs {expected:?}");
+        assert!(pose.rotation.angle_to(&expected.rotation) < 1e-5);
+        let settle = 2.0 * f64::from(cell.sensor_window) * cell.config.physics.dt;
+        let fall = 0.5 * 9.81 * settle * settle;
+        let pushed = (cell.peg_pose().translation.vector - inside.translation.vector).norm();
+        assert!(pushed > 2.0 * fall, "the peg moved {pushed} m, no more than falling ({fall} m)");
+        // Whether the wrist's link is in the world follows its distance to the peg, as the
+        // shoulder's does; here the peg is far from it.
+        assert!(!link_body(&cell, wrist).0, "the wrist's link is in the world, far from the peg");
+    }
 }

@@ -103,7 +103,8 @@ impl Shapes {
 /// Handles of the bodies the cell drives and reads.
 pub(crate) struct Bodies {
     /// The arm's bodies, the base's (fixed) and one kinematic body per moving link: the index of
-    /// the link each one follows, and its handle.
+    /// the link each one follows, and its handle. A moving link's body is out of the world
+    /// while the link is far from the peg ([`rest_far_links`]).
     pub links: Vec<(usize, RigidBodyHandle)>,
     /// The gripper's palm: kinematic, following the sensor frame (the wrist link's pose at the
     /// sensor), so the wrist's load is the tool's momentum and contacts (`crate::wrench`).
@@ -137,6 +138,47 @@ pub(crate) fn steer_fingers(world: &mut PhysicsWorld, bodies: &Bodies, palm_next
         // The short way round: a quaternion and its negative are the same rotation.
         let turn = if turn.w < 0.0 { -turn } else { turn }.to_scaled_axis();
         body.set_angvel(turn / dt as f32, true);
+    }
+}
+
+/// How far apart the bounding boxes of an arm link and of the peg must be for the link to rest
+/// out of the world, mm: far more than either can move in a step, and more than a coarse step's
+/// clearance (`Cell::can_step_coarse`) at any speed the arm reaches (under 5 m/s for 10 ms,
+/// twice over, plus 5 mm).
+pub(crate) const LINK_REST_DISTANCE: f32 = 150.0;
+
+/// Takes out of the world each moving arm link that is far from the peg, and brings back each
+/// one that has come near, at `link_poses` (the links' poses now). The links touch only the
+/// peg, so one far from it takes no part in a step; resting, it costs the step nothing, where
+/// each kinematic body in the world otherwise costs about 2 % of a touching tick's work (its
+/// velocity from its poses, its bounding box, its part in the broad phase), measured.
+pub(crate) fn rest_far_links(world: &mut PhysicsWorld, bodies: &Bodies, link_poses: &[Isometry3<f64>]) {
+    let Some(peg_box) = world.bodies[bodies.peg]
+        .colliders()
+        .iter()
+        .filter_map(|c| world.colliders.get(*c))
+        .map(|c| c.compute_aabb())
+        .reduce(|a, b| a.merged(&b))
+    else {
+        return;
+    };
+    for &(link, handle) in &bodies.links {
+        let body = &world.bodies[handle];
+        if body.is_fixed() {
+            continue;
+        }
+        let pose = to_sim_pose(&link_poses[link]);
+        let near = body.colliders().iter().filter_map(|c| world.colliders.get(*c)).any(|c| {
+            let local = c.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY);
+            c.shape().compute_aabb(&(pose * local)).loosened(LINK_REST_DISTANCE).intersects(&peg_box)
+        });
+        let body = &mut world.bodies[handle];
+        if near && !body.is_enabled() {
+            body.set_position(pose, true);
+            body.set_enabled(true);
+        } else if !near && body.is_enabled() {
+            body.set_enabled(false);
+        }
     }
 }
 

@@ -328,7 +328,8 @@ impl Cell {
     /// (an acceleration inside one step would be missed by the wrist sensor, which reads the
     /// last substep), the fingers are still, nothing interacts now, and every collider on the arm
     /// and the gripper stays farther from anything it can touch than twice the distance its
-    /// fastest point travels in that time plus [`COARSE_CLEARANCE`].
+    /// fastest point travels in that time plus [`COARSE_CLEARANCE`], the links out of the world
+    /// too ([`Cell::resting_links_stay_clear`]).
     fn can_step_coarse(&self, steps: u32) -> bool {
         let duration = self.config.physics.dt * f64::from(steps);
         if !self.drives.steady_for(duration) || !self.gripper.at_rest() || self.interacting() {
@@ -338,9 +339,8 @@ impl Cell {
         let w = &self.world;
         let driven =
             self.bodies.links.iter().map(|&(_, body)| body).chain([self.bodies.palm]).chain(self.bodies.fingers);
-        // A resting link is farther from the peg than any margin here ([`world::LINK_REST_DISTANCE`]).
         let in_world = driven.filter(|&body| w.bodies[body].is_enabled());
-        in_world.flat_map(|body| w.bodies[body].colliders()).all(|&handle| {
+        let in_world_clear = in_world.flat_map(|body| w.bodies[body].colliders()).all(|&handle| {
             let Some(collider) = w.colliders.get(handle) else { return true };
             let Some(body) = collider.parent().and_then(|b| w.bodies.get(b)) else { return true };
             let aabb = collider.compute_aabb();
@@ -355,6 +355,31 @@ impl Cell {
                     || !grown.intersects(&other.compute_aabb())
                     || query::distance(collider.position(), collider.shape(), other.position(), other.shape())
                         .is_ok_and(|d| d.distance > margin)
+            })
+        });
+        in_world_clear && self.resting_links_stay_clear(horizon)
+    }
+
+    /// Whether every link out of the world ([`world::rest_far_links`]) stays clear of the peg
+    /// over the next `horizon` seconds, by the margin of [`Cell::can_step_coarse`]: its bounding
+    /// boxes where the arm puts it, grown by twice the farthest their corners can travel at the
+    /// joints' speeds now plus [`COARSE_CLEARANCE`], miss the peg's. (The links touch nothing
+    /// but the peg.)
+    fn resting_links_stay_clear(&self, horizon: f32) -> bool {
+        let w = &self.world;
+        let Some(peg) = world::peg_box(w, &self.bodies) else { return true };
+        let mut resting = self.bodies.links.iter().filter(|&&(_, body)| !w.bodies[body].is_enabled());
+        resting.all(|&(link, body)| {
+            world::boxes_at(w, body, to_sim_pose(&self.link_poses[link])).all(|aabb| {
+                // Joint j turns everything past it about an axis through link j + 1's origin.
+                let speed: f32 = (0..link)
+                    .map(|j| {
+                        let pivot = world::to_sim(&self.link_poses[j + 1].translation.vector);
+                        let lever = aabb.vertices().iter().map(|v| (*v - pivot).length()).fold(0.0, f32::max);
+                        self.drives.velocity[j].abs() as f32 * lever
+                    })
+                    .sum();
+                !aabb.loosened(2.0 * speed * horizon + COARSE_CLEARANCE).intersects(&peg)
             })
         })
     }
@@ -553,5 +578,20 @@ mod tests {
         // Whether the wrist's link is in the world follows its distance to the peg, as the
         // shoulder's does; here the peg is far from it.
         assert!(!link_body(&cell, wrist).0, "the wrist's link is in the world, far from the peg");
+    }
+
+    #[test]
+    fn a_coarse_step_waits_while_a_resting_link_could_reach_the_peg_in_it() {
+        let mut cell = Cell::new(CellConfig::default()).expect("the default cell builds");
+        cell.step_tick();
+        assert!(!link_body(&cell, 1).0, "the shoulder's link is in the world");
+        let horizon = SENSOR_PERIOD as f32;
+        assert!(cell.resting_links_stay_clear(horizon), "the arm at rest");
+        // The first joint turning at 100 rad/s (far past its drive's limit) would sweep the
+        // resting links across the basket within the period.
+        cell.drives.velocity[0] = 100.0;
+        assert!(!cell.resting_links_stay_clear(horizon), "the first joint at 100 rad/s");
+        cell.drives.velocity[0] = 0.1;
+        assert!(cell.resting_links_stay_clear(horizon), "the first joint at 0.1 rad/s");
     }
 }

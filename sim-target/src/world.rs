@@ -142,36 +142,24 @@ pub(crate) fn steer_fingers(world: &mut PhysicsWorld, bodies: &Bodies, palm_next
 }
 
 /// How far apart the bounding boxes of an arm link and of the peg must be for the link to rest
-/// out of the world, mm: far more than either can move in a step, and more than a coarse step's
-/// clearance (`Cell::can_step_coarse`) at any speed the arm reaches (under 5 m/s for 10 ms,
-/// twice over, plus 5 mm).
+/// out of the world, mm: far more than a link can travel in a 1 ms step (under 20 mm with every
+/// joint at its speed limit). A coarse step is longer, and checks the resting links' reach
+/// itself (`Cell::can_step_coarse`).
 pub(crate) const LINK_REST_DISTANCE: f32 = 150.0;
 
 /// Takes out of the world each moving arm link that is far from the peg, and brings back each
 /// one that has come near, at `link_poses` (the links' poses now). The links touch only the
 /// peg, so one far from it takes no part in a step; resting, it costs the step nothing, where
 /// each kinematic body in the world otherwise costs about 2 % of a touching tick's work (its
-/// velocity from its poses, its bounding box, its part in the broad phase), measured.
+/// velocity from its poses, its slot in the solver, its bounding box), measured.
 pub(crate) fn rest_far_links(world: &mut PhysicsWorld, bodies: &Bodies, link_poses: &[Isometry3<f64>]) {
-    let Some(peg_box) = world.bodies[bodies.peg]
-        .colliders()
-        .iter()
-        .filter_map(|c| world.colliders.get(*c))
-        .map(|c| c.compute_aabb())
-        .reduce(|a, b| a.merged(&b))
-    else {
-        return;
-    };
+    let Some(peg) = peg_box(world, bodies) else { return };
     for &(link, handle) in &bodies.links {
-        let body = &world.bodies[handle];
-        if body.is_fixed() {
+        if world.bodies[handle].is_fixed() {
             continue;
         }
         let pose = to_sim_pose(&link_poses[link]);
-        let near = body.colliders().iter().filter_map(|c| world.colliders.get(*c)).any(|c| {
-            let local = c.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY);
-            c.shape().compute_aabb(&(pose * local)).loosened(LINK_REST_DISTANCE).intersects(&peg_box)
-        });
+        let near = boxes_at(world, handle, pose).any(|b| b.loosened(LINK_REST_DISTANCE).intersects(&peg));
         let body = &mut world.bodies[handle];
         if near && !body.is_enabled() {
             body.set_position(pose, true);
@@ -180,6 +168,21 @@ pub(crate) fn rest_far_links(world: &mut PhysicsWorld, bodies: &Bodies, link_pos
             body.set_enabled(false);
         }
     }
+}
+
+/// The peg's bounding box, world, mm.
+pub(crate) fn peg_box(world: &PhysicsWorld, bodies: &Bodies) -> Option<Aabb> {
+    let colliders = world.bodies[bodies.peg].colliders().iter().filter_map(|c| world.colliders.get(*c));
+    colliders.map(|c| c.compute_aabb()).reduce(|a, b| a.merged(&b))
+}
+
+/// The bounding boxes of `body`'s colliders with the body at `pose`, world, mm (where it is in
+/// the world or not).
+pub(crate) fn boxes_at(world: &PhysicsWorld, body: RigidBodyHandle, pose: Pose) -> impl Iterator<Item = Aabb> + '_ {
+    world.bodies[body].colliders().iter().filter_map(|c| world.colliders.get(*c)).map(move |c| {
+        let local = c.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY);
+        c.shape().compute_aabb(&(pose * local))
+    })
 }
 
 fn integration_parameters(config: &CellConfig) -> IntegrationParameters {

@@ -556,7 +556,7 @@ mod tests {
     fn links_far_from_the_peg_rest_out_of_the_world_and_come_back_where_the_arm_puts_them() {
         let mut cell = Cell::new(CellConfig::default()).expect("the default cell builds");
         cell.step_tick();
-        // The shoulder's link, high above the basket, and the wrist's last, near the peg or not.
+        // The shoulder's link, high above the basket, and the last of the wrist's.
         let (shoulder, wrist) = (1, cell.bodies.links.last().expect("moving links").0);
         assert!(!link_body(&cell, shoulder).0, "the shoulder's link is in the world, far from the peg");
 

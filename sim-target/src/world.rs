@@ -150,8 +150,8 @@ pub(crate) const LINK_REST_DISTANCE: f32 = 150.0;
 /// Takes out of the world each moving arm link that is far from the peg, and brings back each
 /// one that has come near, at `link_poses` (the links' poses now). The links touch only the
 /// peg, so one far from it takes no part in a step; resting, it costs the step nothing, where
-/// each kinematic body in the world otherwise costs about 2 % of a touching tick's work (its
-/// velocity from its poses, its slot in the solver, its bounding box), measured.
+/// each kinematic body in the world otherwise costs about 2 % of a scripted episode's
+/// instructions (its velocity from its poses, its slot in the solver, its bounding box).
 pub(crate) fn rest_far_links(world: &mut PhysicsWorld, bodies: &Bodies, link_poses: &[Isometry3<f64>]) {
     let Some(peg) = peg_box(world, bodies) else { return };
     for &(link, handle) in &bodies.links {

@@ -14,7 +14,7 @@
 use std::f32::consts::{FRAC_PI_3, FRAC_PI_6};
 
 use rapier3d::math::{Pose, Vector};
-use rapier3d::prelude::SharedShape;
+use rapier3d::prelude::{MassProperties, SharedShape};
 
 /// Handle half-extents, mm.
 pub const HANDLE_HALF: [f32; 3] = [40.0, 10.0, 10.0];
@@ -46,39 +46,54 @@ pub fn star_outline(point_radius: f32, valley_radius: f32) -> [(f32, f32); 12] {
     })
 }
 
-/// The peg as a compound: the handle and seven convex hulls for the tip (a hexagonal core and
-/// six point prisms), each with the chamfer at its end. The chamfered end of a point prism pulls
-/// its valley corners in too, so its hull reaches a little into the core along the prism: no
-/// effect on contacts (it stays inside the core) and about 0.4 g on the mass.
+/// The peg's collision shapes, as a compound: the handle and three convex hulls for the tip,
+/// each a bar through two opposite star points and the four valleys beside them, with the
+/// chamfer at its end. The bars overlap at the star's centre, so the peg's mass comes from
+/// [`peg_pieces`] instead ([`peg_mass_properties`]). Three hulls, where a hexagonal core and six
+/// point prisms (the pieces) are seven: fewer pairs against every shape the tip meets.
 pub fn peg_shapes() -> Vec<(Pose, SharedShape)> {
-    let mut shapes = vec![(Pose::IDENTITY, SharedShape::cuboid(HANDLE_HALF[0], HANDLE_HALF[1], HANDLE_HALF[2]))];
-    let x0 = HANDLE_HALF[0];
-    let x1 = TIP_END_X - TIP_CHAMFER;
-    let x2 = TIP_END_X;
-    // A cross-section polygon extruded from x0 to x1 and shrunk by the chamfer from x1 to x2.
-    let prism = |polygon: &[(f32, f32)]| {
-        let shrink = |(y, z): (f32, f32)| {
-            let r = (y * y + z * z).sqrt().max(1e-6);
-            let k = ((r - TIP_CHAMFER) / r).max(0.0);
-            (y * k, z * k)
-        };
-        let mut points = Vec::with_capacity(polygon.len() * 3);
-        for &(y, z) in polygon {
-            let (ys, zs) = shrink((y, z));
-            points.extend([Vector::new(x0, y, z), Vector::new(x1, y, z), Vector::new(x2, ys, zs)]);
-        }
-        SharedShape::convex_hull(&points).expect("the star prisms are non-degenerate")
-    };
+    let outline = star_outline(STAR_POINT_RADIUS, STAR_VALLEY_RADIUS);
+    let bars = (0..3).map(|k| [0, 1, 5, 6, 7, 11].map(|i| outline[(2 * k + i) % 12])).map(|bar| tip_prism(&bar));
+    std::iter::once(peg_handle()).chain(bars).collect()
+}
+
+/// The peg cut into pieces that do not overlap: the handle, the tip's hexagonal core and its six
+/// point prisms. The chamfered end of a point prism pulls its valley corners in too, so its hull
+/// reaches a little into the core along the prism: about 0.4 g on the mass.
+pub fn peg_pieces() -> Vec<(Pose, SharedShape)> {
     let outline = star_outline(STAR_POINT_RADIUS, STAR_VALLEY_RADIUS);
     let core: Vec<(f32, f32)> = outline.iter().skip(1).step_by(2).copied().collect();
-    shapes.push((Pose::IDENTITY, prism(&core)));
-    for k in 0..6 {
-        let point = outline[2 * k];
-        let before = outline[(2 * k + 11) % 12];
-        let after = outline[2 * k + 1];
-        shapes.push((Pose::IDENTITY, prism(&[before, point, after])));
-    }
-    shapes
+    let points = (0..6).map(|k| tip_prism(&[outline[(2 * k + 11) % 12], outline[2 * k], outline[2 * k + 1]]));
+    [peg_handle(), tip_prism(&core)].into_iter().chain(points).collect()
+}
+
+/// The peg's mass properties at `density` (mass per mm³), in the peg frame, from its pieces.
+pub fn peg_mass_properties(density: f32) -> MassProperties {
+    peg_pieces().iter().map(|(_, s)| s.mass_properties(density)).sum()
+}
+
+/// The peg's handle, a cuboid about the peg frame's origin.
+fn peg_handle() -> (Pose, SharedShape) {
+    (Pose::IDENTITY, SharedShape::cuboid(HANDLE_HALF[0], HANDLE_HALF[1], HANDLE_HALF[2]))
+}
+
+/// A cross-section `polygon` of the tip (as (y, z)), extruded from the handle's end face to the
+/// chamfer, then shrunk radially by the chamfer to the tip's end face, as one convex hull.
+fn tip_prism(polygon: &[(f32, f32)]) -> (Pose, SharedShape) {
+    let (x0, x1, x2) = (HANDLE_HALF[0], TIP_END_X - TIP_CHAMFER, TIP_END_X);
+    let shrink = |(y, z): (f32, f32)| {
+        let r = (y * y + z * z).sqrt().max(1e-6);
+        let k = ((r - TIP_CHAMFER) / r).max(0.0);
+        (y * k, z * k)
+    };
+    let points: Vec<Vector> = polygon
+        .iter()
+        .flat_map(|&(y, z)| {
+            let (ys, zs) = shrink((y, z));
+            [Vector::new(x0, y, z), Vector::new(x1, y, z), Vector::new(x2, ys, zs)]
+        })
+        .collect();
+    (Pose::IDENTITY, SharedShape::convex_hull(&points).expect("the tip's prisms are non-degenerate"))
 }
 
 /// The wall around the hole as 6 convex prisms, in the hole frame: hole axis along +y (depth
@@ -167,11 +182,7 @@ fn distance_to_segment(p: (f32, f32), a: (f32, f32), b: (f32, f32)) -> f32 {
 
 /// The peg's centre of mass in the peg frame, mm: on the long axis, towards the tip.
 pub fn peg_center_of_mass() -> f32 {
-    let (moment, volume) = peg_shapes().iter().fold((0.0, 0.0), |(m, v), (_, s)| {
-        let props = s.mass_properties(1.0);
-        (m + props.local_com.x * props.mass(), v + props.mass())
-    });
-    moment / volume
+    peg_mass_properties(1.0).local_com.x
 }
 
 /// Angle between two neighbouring star points.
@@ -181,6 +192,7 @@ pub const STAR_PITCH: f32 = FRAC_PI_3;
 mod tests {
     use super::*;
     use rapier3d::parry::query::PointQuery;
+    use rapier3d::parry::shape::ConvexPolyhedron;
 
     #[test]
     fn clipping_a_wedge_to_a_square() {
@@ -239,9 +251,36 @@ mod tests {
     }
 
     #[test]
+    fn the_tips_three_bars_cover_what_its_seven_pieces_do() {
+        // Every point of a grid over the tip's box (past the handle's end face) lies in one of
+        // the collision shapes exactly where it lies in one of the pieces the mass comes from.
+        let inside = |shapes: &[(Pose, SharedShape)], p: Vector| {
+            shapes.iter().any(|(pose, s)| s.as_shape::<ConvexPolyhedron>().is_some_and(|h| h.contains_point(pose, p)))
+        };
+        let (bars, pieces) = (peg_shapes(), peg_pieces());
+        assert_eq!(bars.len(), 4, "the handle and three bars");
+        let (mut solid, mut checked) = (0, 0);
+        let r = STAR_POINT_RADIUS + 0.5;
+        for i in 0..24 {
+            for j in 0..41 {
+                for k in 0..41 {
+                    let x = HANDLE_HALF[0] + 0.1 + (TIP_LENGTH - 0.2) * i as f32 / 23.0;
+                    let p = Vector::new(x, -r + 2.0 * r * j as f32 / 40.0, -r + 2.0 * r * k as f32 / 40.0);
+                    let (a, b) = (inside(&bars, p), inside(&pieces, p));
+                    assert_eq!(a, b, "at {p:?}: in a bar {a}, in a piece {b}");
+                    solid += usize::from(a);
+                    checked += 1;
+                }
+            }
+        }
+        // The star's section is about 120 mm² of the grid's 289 mm².
+        assert!(solid > checked / 4 && solid < checked / 2, "{solid} of {checked} points inside");
+    }
+
+    #[test]
     fn peg_weighs_about_45_g() {
         // Handle 80×20×20 mm plus the star's 120 mm² over 35 mm, at 1250 kg/m³.
-        let volume: f32 = peg_shapes().iter().map(|(_, s)| s.mass_properties(1.0).mass()).sum();
+        let volume = peg_mass_properties(1.0).mass();
         let nominal = 80.0 * 20.0 * 20.0 + 120.0 * TIP_LENGTH;
         assert!(volume > nominal * 0.99 && volume < nominal * 1.02, "{volume} mm³ vs {nominal}");
         let grams = volume * 1250e-9 * 1000.0;

@@ -1,10 +1,10 @@
 //! Skipping the peg–socket pair in the narrow phase while no part of the peg is near the wall.
 //!
-//! The socket is six convex prisms around the star hole and the peg's tip seven convex hulls.
-//! While the tip is in the hole or just in front of it, their bounding boxes overlap in up to 16
-//! pairs, and the narrow phase ran GJK on every one each step, about a tenth of a scripted
-//! episode's time, though no contact came of any of them while the tip was centred in the
-//! hole. This hook skips the pair whenever a cheap bound shows every part of the peg farther
+//! The socket is six convex prisms around the star hole and the peg's tip three convex bars
+//! (seven hulls until 2026-12-25). While the tip is in the hole or just in front of it, their
+//! bounding boxes overlapped in up to 16 pairs, and the narrow phase ran GJK on every one each
+//! step, about a tenth of a scripted episode's time, though no contact came of any of them
+//! while the tip was centred in the hole. This hook skips the pair whenever a cheap bound shows every part of the peg farther
 //! from the wall than the distance within which the narrow phase makes contact points, so the
 //! step is what it would have been without it:
 //!

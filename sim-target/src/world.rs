@@ -358,7 +358,7 @@ pub(crate) fn build(
         .insert(
             RigidBodyBuilder::dynamic().pose(to_sim_pose(peg_pose)).ccd_enabled(true),
             ColliderBuilder::new(shapes.peg.clone())
-                .density((peg_config.density / MM.powi(3)) as f32)
+                .mass_properties(geometry::peg_mass_properties((peg_config.density / MM.powi(3)) as f32))
                 .friction(peg_config.friction as f32)
                 .restitution(peg_config.restitution as f32)
                 .collision_groups(groups::PEG_BODY),

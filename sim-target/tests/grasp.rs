@@ -49,7 +49,7 @@ fn grasped_peg_stays_in_the_grasp_while_lifted_and_carried() {
         cell.apply(&common::command(&cell, Vector3::zeros(), 0.0, 0.0));
         cell.step_tick();
     }
-    let volume: f32 = sim_target::geometry::peg_shapes().iter().map(|(_, s)| s.mass_properties(1.0).mass()).sum();
+    let volume = sim_target::geometry::peg_mass_properties(1.0).mass();
     let weight = f64::from(volume) * 1e-9 * cell.config().peg.density * 9.81;
     let load = cell.sensor_pose().rotation * Vector3::from(cell.wrench().force);
     assert!(

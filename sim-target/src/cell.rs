@@ -288,9 +288,11 @@ impl Cell {
         let q = self.joint_positions();
         self.model.link_poses(&q, &mut self.link_poses);
         for &(link, body) in &self.bodies.links {
-            let body = &mut self.world.bodies[body];
-            if body.is_enabled() {
-                body.set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
+            // Looked at through a shared reference: a body borrowed mutably is marked as
+            // changed, and each step then goes over it again.
+            let b = &self.world.bodies[body];
+            if b.is_enabled() && b.is_kinematic() {
+                self.world.bodies[body].set_next_kinematic_position(to_sim_pose(&self.link_poses[link]));
             }
         }
         // The palm is rigid on the wrist, at the sensor frame.

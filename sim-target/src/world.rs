@@ -155,17 +155,20 @@ pub(crate) const LINK_REST_DISTANCE: f32 = 150.0;
 pub(crate) fn rest_far_links(world: &mut PhysicsWorld, bodies: &Bodies, link_poses: &[Isometry3<f64>]) {
     let Some(peg) = peg_box(world, bodies) else { return };
     for &(link, handle) in &bodies.links {
-        if world.bodies[handle].is_fixed() {
+        // Only a body that changes is borrowed mutably: that marks it as changed for the step.
+        let body = &world.bodies[handle];
+        if body.is_fixed() {
             continue;
         }
+        let enabled = body.is_enabled();
         let pose = to_sim_pose(&link_poses[link]);
         let near = boxes_at(world, handle, pose).any(|b| b.loosened(LINK_REST_DISTANCE).intersects(&peg));
-        let body = &mut world.bodies[handle];
-        if near && !body.is_enabled() {
-            body.set_position(pose, true);
-            body.set_enabled(true);
-        } else if !near && body.is_enabled() {
-            body.set_enabled(false);
+        if near != enabled {
+            let body = &mut world.bodies[handle];
+            if near {
+                body.set_position(pose, true);
+            }
+            body.set_enabled(near);
         }
     }
 }

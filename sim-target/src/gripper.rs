@@ -39,6 +39,12 @@ const CENTRING_STIFFNESS: f64 = 0.1;
 const CENTRING_DAMPING: f64 = 0.002;
 const MAX_BIAS: f64 = 0.3;
 
+/// How near a finger must be to an end of its travel for its joint to hold the limit there, mm,
+/// beyond twice what it travels in the step. The limit's row takes an impulse only at an end,
+/// and the motor's target lies inside the travel, so farther from both ends the row does
+/// nothing; it is a quarter of each joint's rows, rebuilt every substep.
+const LIMIT_MARGIN: f32 = 5.0;
+
 /// Below this opening rate the fingers count as stopped, m/s.
 const STALLED_RATE: f64 = 0.005;
 
@@ -167,10 +173,18 @@ impl GripperDrive {
                 let stoppable = stoppable_speed(limit * share / self.finger_mass, error);
                 velocity.clamp(-stoppable, stoppable)
             };
+            let reach = LIMIT_MARGIN + 2.0 * world.bodies[bodies.fingers[i]].linvel().length() * dt as f32;
+            let [closed, open] = g::FINGER_RANGE;
+            let near_end = coordinate as f32 > open - reach || (coordinate as f32) < closed + reach;
             if let Some(j) = world.impulse_joints.get_mut(*joint, true) {
                 j.data.set_motor_model(JointAxis::LinX, MotorModel::ForceBased);
                 j.data.set_motor_velocity(JointAxis::LinX, velocity as f32, MOTOR_DAMPING);
                 j.data.set_motor_max_force(JointAxis::LinX, (limit * share) as f32);
+                if near_end {
+                    j.data.set_limits(JointAxis::LinX, g::FINGER_RANGE);
+                } else {
+                    j.data.limit_axes.remove(JointAxesMask::LIN_X);
+                }
             }
         }
     }

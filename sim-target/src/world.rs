@@ -85,6 +85,8 @@ pub(crate) mod gripper_geometry {
     pub const PALM_CENTRE_Z: f32 = 58.3;
     /// Mass of the whole 2F-85, kg (datasheet); the palm gets what the fingers leave.
     pub const GRIPPER_MASS: f32 = 0.925;
+    /// A finger's travel on its joint: from open (0) to closed (half the stroke inwards).
+    pub const FINGER_RANGE: [f32; 2] = [-STROKE / 2.0, 0.0];
 }
 
 /// Precomputed shapes, shared by every world the cell builds.
@@ -350,7 +352,7 @@ pub(crate) fn build(
         let joint = GenericJointBuilder::new(JointAxesMask::LIN_Y | JointAxesMask::LIN_Z)
             .local_axis1(axis)
             .local_axis2(axis)
-            .limits(JointAxis::LinX, [-g::STROKE / 2.0, 0.0])
+            .limits(JointAxis::LinX, g::FINGER_RANGE)
             .build();
         finger_joints[i] = w.insert_impulse_joint(palm, finger, joint);
         fingers[i] = finger;

@@ -13,7 +13,7 @@ use crate::arm::{ArmModel, JOINTS, JointDrives, JointSprings};
 use crate::config::{CellConfig, SENSOR_PERIOD};
 use crate::geometry;
 use crate::gripper::{GripperCommand, GripperDrive, GripperReading};
-use crate::peg_socket::PegSocketFilter;
+use crate::pair_filters::PairFilters;
 use crate::scene::Part;
 use crate::world::{self, Bodies, MM, Shapes, to_si_pose, to_sim_pose};
 use crate::wrench;
@@ -104,8 +104,9 @@ pub struct Cell {
     shapes: Shapes,
     world: PhysicsWorld,
     bodies: Bodies,
-    /// Skips the peg–socket pair while the peg cannot touch the socket.
-    socket_filter: PegSocketFilter,
+    /// Skips the pairs that cannot touch in a step (the peg and the socket, a finger and the
+    /// scenery).
+    pair_filters: PairFilters,
     drives: JointDrives,
     /// The joints' deflections, when the arm is compliant; none while a reset settles.
     springs: Option<JointSprings>,
@@ -135,8 +136,7 @@ impl Cell {
         let mut link_poses = vec![Isometry3::identity(); model.links.len()];
         let posture = config.arm.start_posture;
         model.link_poses(&posture, &mut link_poses);
-        let (world, bodies, socket_filter) =
-            world::build(&config, &model, &shapes, &link_poses, &Isometry3::identity());
+        let (world, bodies, pair_filters) = world::build(&config, &model, &shapes, &link_poses, &Isometry3::identity());
         let drives = JointDrives::new(model.limits, posture, config.arm.max_acceleration);
         let gripper = GripperDrive::new(&config.gripper);
         let sensor_window = ((SENSOR_PERIOD / config.physics.dt).round() as u32).max(1);
@@ -146,7 +146,7 @@ impl Cell {
             shapes,
             world,
             bodies,
-            socket_filter,
+            pair_filters,
             drives,
             springs: None,
             gripper,
@@ -183,7 +183,7 @@ impl Cell {
         let peg = options.peg_pose.unwrap_or_else(|| self.random_peg_pose(&mut rng, options.orientation));
         let posture = options.arm_posture.unwrap_or(self.config.arm.start_posture);
         self.model.link_poses(&posture, &mut self.link_poses);
-        (self.world, self.bodies, self.socket_filter) =
+        (self.world, self.bodies, self.pair_filters) =
             world::build(&self.config, &self.model, &self.shapes, &self.link_poses, &peg);
         self.drives = JointDrives::new(self.model.limits, posture, self.config.arm.max_acceleration);
         self.springs = None;
@@ -314,8 +314,8 @@ impl Cell {
         };
         self.world.integration_parameters.dt = dt as f32;
         self.world.integration_parameters.num_solver_iterations = iterations as usize;
-        self.socket_filter.set_step(dt);
-        self.world.step_with_events(&self.socket_filter, &());
+        self.pair_filters.set_step(dt);
+        self.world.step_with_events(&self.pair_filters, &());
         let substeps = f64::from(iterations);
         self.gripper.measure(&self.world, &self.bodies, dt, substeps);
         let load = wrench::wrist_load(&self.world, &self.bodies, &before, dt);

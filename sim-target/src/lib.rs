@@ -17,6 +17,7 @@ mod error;
 pub mod geometry;
 pub mod gripper;
 pub mod nodes;
+mod pair_filters;
 mod peg_socket;
 pub mod scene;
 pub mod truth;

@@ -29,10 +29,10 @@ use rapier3d::prelude::*;
 use crate::geometry::{self, HANDLE_HALF, STAR_PITCH, STAR_POINT_RADIUS, TIP_END_X};
 
 /// Added to the narrow phase's prediction distance for rounding in the world's `f32`, mm.
-const ROUNDING: f32 = 0.02;
+pub(crate) const ROUNDING: f32 = 0.02;
 
-/// The physics hook that skips the peg–socket pair while the peg cannot touch the socket. Only
-/// the socket's collider asks for it, so it sees the pairs of the socket with the peg and with
+/// The filter that skips the peg–socket pair while the peg cannot touch the socket. The cell's
+/// physics hook (`crate::pair_filters`) asks it about the socket's pairs, with the peg and with
 /// the fingers; it lets the fingers' through.
 pub(crate) struct PegSocketFilter {
     peg: RigidBodyHandle,
@@ -119,17 +119,16 @@ impl PegSocketFilter {
             })
             .fold(0.0, f32::max)
     }
-}
 
-impl PhysicsHooks for PegSocketFilter {
-    fn filter_contact_pair(&self, context: &PairFilterContext) -> Option<SolverFlags> {
+    /// Whether a pair of the socket's (`context`) is the peg's, with the peg unable to touch the
+    /// socket in the step.
+    pub(crate) fn skips(&self, context: &PairFilterContext) -> bool {
         let with_peg = context.rigid_body1 == Some(self.peg) || context.rigid_body2 == Some(self.peg);
-        let skip = with_peg
+        with_peg
             && context.bodies.get(self.peg).is_some_and(|peg| {
                 let travel = (peg.linvel().length() + peg.angvel().length() * self.reach) * self.step;
                 self.clear(peg.position(), travel)
-            });
-        if skip { None } else { Some(SolverFlags::default()) }
+            })
     }
 }
 

@@ -10,6 +10,7 @@ use rapier3d::prelude::*;
 use crate::arm::{ArmModel, Primitive};
 use crate::config::CellConfig;
 use crate::geometry;
+use crate::pair_filters::PairFilters;
 use crate::peg_socket::PegSocketFilter;
 use crate::scene::Scenery;
 
@@ -230,7 +231,7 @@ pub(crate) fn build(
     shapes: &Shapes,
     link_poses: &[Isometry3<f64>],
     peg_pose: &Isometry3<f64>,
-) -> (PhysicsWorld, Bodies, PegSocketFilter) {
+) -> (PhysicsWorld, Bodies, PairFilters) {
     let mut w = PhysicsWorld::new();
     w.gravity = Vector::new(0.0, 0.0, -9810.0);
     w.integration_parameters = integration_parameters(config);
@@ -280,7 +281,7 @@ pub(crate) fn build(
     }
     let hole = to_sim(&Vector3::from(layout.hole_entrance));
     // The socket's pairs go through the peg–socket filter (`PegSocketFilter`).
-    w.insert_collider(
+    let socket = w.insert_collider(
         fixed(ColliderBuilder::new(shapes.socket.clone()).translation(hole), Scenery::Socket)
             .active_hooks(ActiveHooks::FILTER_CONTACT_PAIRS),
         Some(scenery),
@@ -344,7 +345,9 @@ pub(crate) fn build(
                     .translation(Vector::new(0.0, y, finger_centre_z))
                     .mass(config.gripper.finger_mass as f32)
                     .friction(config.gripper.pad_friction as f32)
-                    .collision_groups(groups::FINGERS),
+                    .collision_groups(groups::FINGERS)
+                    // Its pairs with the scenery's boxes go through `PairFilters`.
+                    .active_hooks(ActiveHooks::FILTER_CONTACT_PAIRS),
             )
             .0;
         // Coordinate 0 = open; closing moves each finger inwards by up to half the stroke.
@@ -369,6 +372,7 @@ pub(crate) fn build(
                 .collision_groups(groups::PEG_BODY),
         )
         .0;
-    let socket_filter = PegSocketFilter::new(peg, hole, w.integration_parameters.prediction_distance());
-    (w, Bodies { links: link_bodies, palm, fingers, finger_joints, peg }, socket_filter)
+    let prediction = w.integration_parameters.prediction_distance();
+    let filters = PairFilters::new(PegSocketFilter::new(peg, hole, prediction), socket, prediction);
+    (w, Bodies { links: link_bodies, palm, fingers, finger_joints, peg }, filters)
 }

@@ -173,9 +173,9 @@ impl GripperDrive {
                 let stoppable = stoppable_speed(limit * share / self.finger_mass, error);
                 velocity.clamp(-stoppable, stoppable)
             };
-            let reach = LIMIT_MARGIN + 2.0 * world.bodies[bodies.fingers[i]].linvel().length() * dt as f32;
+            let room = LIMIT_MARGIN + 2.0 * world.bodies[bodies.fingers[i]].linvel().length() * dt as f32;
             let [closed, open] = g::FINGER_RANGE;
-            let near_end = coordinate as f32 > open - reach || (coordinate as f32) < closed + reach;
+            let near_end = coordinate as f32 > open - room || (coordinate as f32) < closed + room;
             if let Some(j) = world.impulse_joints.get_mut(*joint, true) {
                 j.data.set_motor_model(JointAxis::LinX, MotorModel::ForceBased);
                 j.data.set_motor_velocity(JointAxis::LinX, velocity as f32, MOTOR_DAMPING);

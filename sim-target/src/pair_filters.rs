@@ -6,7 +6,9 @@
 //! - the peg and the socket, skipped by [`PegSocketFilter`];
 //! - a finger and a box of the scenery (the table, the basket's floor and its slopes), skipped
 //!   while one face of the box has the whole finger beyond it by more than the narrow phase's
-//!   prediction distance plus what any point of the finger can travel in the step. The fingers
+//!   prediction distance plus what any point of the finger can travel in the step (the room the
+//!   socket's filter asks for, for continuous collision detection; the fingers have none, so
+//!   for them it is only to spare: contacts come from the poses at the step's start). The fingers
 //!   hang near the basket's floor and slopes whenever they grasp, and the narrow phase built a
 //!   box–box manifold for each such pair every step, though in the scripted episodes none of
 //!   them touched. The test is the separating-axis test on the box's three face normals: the box

@@ -4,9 +4,9 @@
 //! (seven hulls until 2026-12-25). While the tip is in the hole or just in front of it, their
 //! bounding boxes overlapped in up to 16 pairs, and the narrow phase ran GJK on every one each
 //! step, about a tenth of a scripted episode's time, though no contact came of any of them
-//! while the tip was centred in the hole. This hook skips the pair whenever a cheap bound shows every part of the peg farther
-//! from the wall than the distance within which the narrow phase makes contact points, so the
-//! step is what it would have been without it:
+//! while the tip was centred in the hole. This filter skips the pair whenever a cheap bound
+//! shows every part of the peg farther from the wall than the distance within which the narrow
+//! phase makes contact points, so the step is what it would have been without it:
 //!
 //! - the handle lies wholly in front of the wall (its eight corners do);
 //! - and the tip lies wholly in front of it too, or within the hole with room to the walls.

@@ -15,12 +15,19 @@
 //!    the expert and the cell's physics. Each tick's wall time goes to the phase the cell was in
 //!    when the tick began (see [`Phase`]); the table gives each phase's ticks, mean wall time per
 //!    tick and real-time factor (50 ms over that), then the whole episodes', resets included.
+//!    The actor's thread is pinned to one core (the lowest the process may run on), as a figure
+//!    for "one core" should be: left free, the scheduler moves it between cores, and on a small
+//!    machine that made its ticks about a third slower and far noisier.
 //! 2. **Scaling.** Environment ticks per second of the same mix, all actors together: one actor
 //!    thread, two threads in one process (each with its own cell and controller), and two
-//!    processes (this benchmark started twice as `scale-worker`).
+//!    processes (this benchmark started twice as `scale-worker`). None of these is pinned: the
+//!    ratios compare actors placed as the operating system places them.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+use nix::sched::{CpuSet, sched_getaffinity, sched_setaffinity};
+use nix::unistd::Pid;
 
 use offboard::expert::{ExpertConfig, ExpertGeometry, ScriptedExpert};
 use offboard::policy::{EpisodeRequest, Policy};
@@ -120,6 +127,36 @@ fn run_mix(episodes: u32, cell: &CellConfig, on_tick: impl FnMut(&Cell, Option<u
     )
     .expect("the scripted episodes run");
     Run { ticks, successes, episodes: ended, wall: start.elapsed() }
+}
+
+/// Pins the calling thread to the lowest-numbered core it may run on, and returns that core.
+fn pin_to_one_core() -> nix::Result<usize> {
+    let this_thread = Pid::from_raw(0);
+    let allowed = sched_getaffinity(this_thread)?;
+    let core = (0..CpuSet::count()).find(|&c| allowed.is_set(c).unwrap_or(false)).ok_or(nix::Error::EINVAL)?;
+    let mut only = CpuSet::new();
+    only.set(core)?;
+    sched_setaffinity(this_thread, &only)?;
+    Ok(core)
+}
+
+/// The phase table, run on a thread of its own pinned to one core, so that the threads and
+/// processes started after it stay free.
+fn pinned_phase_table(episodes: u32, cell: &CellConfig) {
+    std::thread::scope(|scope| {
+        scope
+            .spawn(|| {
+                match pin_to_one_core() {
+                    Ok(core) => println!("the actor is pinned to core {core}"),
+                    Err(e) => {
+                        println!("the actor could not be pinned to one core ({e}): it runs where the scheduler puts it")
+                    }
+                }
+                phase_table(episodes, cell);
+            })
+            .join()
+            .expect("the phase table's thread");
+    });
 }
 
 fn phase_table(episodes: u32, cell: &CellConfig) {
@@ -241,7 +278,7 @@ fn main() {
     if let Some(path) = config_path {
         println!("cell configuration: {path}");
     }
-    phase_table(episodes, &cell);
+    pinned_phase_table(episodes, &cell);
 
     println!("\nenvironment ticks per second, all actors together, {episodes} episodes per orientation each:");
     let one = threads_ticks_per_second(1, episodes, &cell);

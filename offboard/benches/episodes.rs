@@ -129,6 +129,20 @@ fn run_mix(episodes: u32, cell: &CellConfig, on_tick: impl FnMut(&Cell, Option<u
     Run { ticks, successes, episodes: ended, wall: start.elapsed() }
 }
 
+/// The processor's name as the kernel gives it, and how many cores this process may use: a
+/// figure here means little without the machine it was measured on.
+fn machine() -> String {
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find_map(|l| l.strip_prefix("model name").map(|m| m.trim_start_matches([' ', '\t', ':']).to_owned()))
+        })
+        .unwrap_or_else(|| "an unknown processor".into());
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    format!("{model}, {cores} cores")
+}
+
 /// Pins the calling thread to the lowest-numbered core it may run on, and returns that core.
 fn pin_to_one_core() -> nix::Result<usize> {
     let this_thread = Pid::from_raw(0);
@@ -275,6 +289,7 @@ fn main() {
         println!("{}", run_mix(episodes, &cell, |_, _| {}).ticks);
         return;
     }
+    println!("machine: {}", machine());
     if let Some(path) = config_path {
         println!("cell configuration: {path}");
     }

@@ -12,6 +12,8 @@
 //! both ways side by side; the last lines are medians. `speed.py` runs this and the Python
 //! environment in turn and compares them.
 
+mod common;
+
 use std::time::Instant;
 
 use offboard::env::{ACTION_WIDTH, Env};
@@ -19,6 +21,8 @@ use offboard::features::from_box;
 use offboard::policy::{EpisodeRequest, Policy};
 use offboard::rig::{RigConfig, run_episodes};
 use protocol::link::{Action, EpisodeStart, ObservationMsg, OrientationRequest};
+
+use common::median;
 
 /// Box actions, each held for 10 ticks in turn: down towards the basket, fingers closing, up,
 /// sideways with a turn, fingers opening. Keep equal to `PATTERN` in `python/bench/speed.py`.
@@ -101,11 +105,6 @@ fn through_env(config: &RigConfig, episodes: u32) -> (u64, f64) {
         eprintln!("env bench: the environment stopped: {e}");
         std::process::exit(1);
     })
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
 }
 
 fn main() {

@@ -20,8 +20,11 @@
 //!    machine that made its ticks about a third slower and far noisier.
 //! 2. **Scaling.** Environment ticks per second of the same mix, all actors together: one actor
 //!    thread, two threads in one process (each with its own cell and controller), and two
-//!    processes (this benchmark started twice as `scale-worker`). None of these is pinned: the
-//!    ratios compare actors placed as the operating system places them.
+//!    processes (this benchmark started twice as `scale-worker`), in three alternating rounds,
+//!    with the medians of their ratios to one actor. None of these is pinned: the ratios compare
+//!    actors placed as the operating system places them.
+
+mod common;
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -35,6 +38,8 @@ use offboard::rig::{PolicyFactory, RigConfig, run_episodes};
 use protocol::link::OrientationRequest;
 use sim_target::config::CONTROL_TICK;
 use sim_target::{Cell, CellConfig};
+
+use common::median;
 
 /// Seed of the first episode of each orientation.
 const FIRST_SEED: u32 = 100_000;
@@ -260,6 +265,41 @@ fn processes_ticks_per_second(processes: usize, episodes: u32, config: Option<&s
     ticks as f64 / start.elapsed().as_secs_f64()
 }
 
+/// Rounds of the scaling runs. The machine's speed drifts between runs, and a ratio of two
+/// runs taken one after the other carries that drift, so the runs alternate and the medians
+/// are given.
+const SCALING_ROUNDS: usize = 3;
+
+/// Environment ticks per second of one actor, two actor threads and two processes, in
+/// alternating rounds, each round's figures and then the medians of the ratios to one actor.
+fn scaling(episodes: u32, cell: &CellConfig, config_path: Option<&str>) {
+    println!(
+        "\nenvironment ticks per second, all actors together, {episodes} episodes per orientation each, {SCALING_ROUNDS} rounds:"
+    );
+    println!("  {:<7} {:>9} {:>22} {:>22}", "round", "1 actor", "2 threads, one process", "2 processes");
+    let mut thread_ratios = Vec::with_capacity(SCALING_ROUNDS);
+    let mut process_ratios = Vec::with_capacity(SCALING_ROUNDS);
+    for round in 1..=SCALING_ROUNDS {
+        let one = threads_ticks_per_second(1, episodes, cell);
+        let threads = threads_ticks_per_second(2, episodes, cell);
+        let processes = processes_ticks_per_second(2, episodes, config_path);
+        thread_ratios.push(threads / one);
+        process_ratios.push(processes / one);
+        println!(
+            "  {round:<7} {one:>9.0} {:>22} {:>22}",
+            format!("{threads:.0} ({:.2}×)", threads / one),
+            format!("{processes:.0} ({:.2}×)", processes / one)
+        );
+    }
+    println!(
+        "  {:<7} {:>9} {:>22} {:>22}",
+        "median",
+        "",
+        format!("{:.2}×", median(thread_ratios)),
+        format!("{:.2}×", median(process_ratios))
+    );
+}
+
 fn main() {
     // Cargo passes `--bench`; the rest are ours.
     let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
@@ -295,11 +335,5 @@ fn main() {
     }
     pinned_phase_table(episodes, &cell);
 
-    println!("\nenvironment ticks per second, all actors together, {episodes} episodes per orientation each:");
-    let one = threads_ticks_per_second(1, episodes, &cell);
-    let threads = threads_ticks_per_second(2, episodes, &cell);
-    let processes = processes_ticks_per_second(2, episodes, config_path);
-    println!("  1 actor                  {one:8.0}");
-    println!("  2 threads, one process   {threads:8.0}   ({:.2}×)", threads / one);
-    println!("  2 processes              {processes:8.0}   ({:.2}×)", processes / one);
+    scaling(episodes, &cell, config_path);
 }

@@ -11,6 +11,8 @@
 //!    in-process actors (threads, each with its own cell), and 1 and 2 remote cells (`peg cell`
 //!    processes on loopback, plain and with Noise), each driven by an actor thread here.
 
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::net::{TcpListener, TcpStream};
 use std::process::{Child, Command, Stdio};
@@ -26,14 +28,11 @@ use protocol::link::{
 };
 use rt_controller::link::{LinkEnd, TcpControllerEnd, TcpLearnerEnd, in_process};
 
+use common::median;
+
 const ROUND_TRIPS: usize = 2000;
 const BATCHES: usize = 7;
 const ROUNDS: usize = 3;
-
-fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
-}
 
 /// Median microseconds per round trip: the controller end sends an observation, the learner
 /// end answers with an action.

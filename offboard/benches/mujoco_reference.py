@@ -18,6 +18,7 @@ benchmark against this yardstick run on the same machine in the same sitting.
 TICKS control ticks per round (default 2000), ROUNDS rounds (default 3); the medians are printed.
 """
 
+import argparse
 import os
 import statistics
 import sys
@@ -27,24 +28,24 @@ import time
 WARM_UP_TICKS = 50
 
 
-def parse_args(argv):
-    """TICKS and ROUNDS from the command line, each a whole number of at least 1."""
-    defaults = [2000, 3]
-    if len(argv) > len(defaults):
-        sys.exit("mujoco_reference: usage: mujoco_reference.py [TICKS] [ROUNDS]")
-    values = []
-    for text, default in zip(argv + [None] * len(defaults), defaults):
-        if text is None:
-            values.append(default)
-            continue
-        try:
-            value = int(text)
-        except ValueError:
-            value = 0
-        if value < 1:
-            sys.exit(f"mujoco_reference: {text!r} is not a whole number of at least 1")
-        values.append(value)
-    return values
+def whole_number(text):
+    """A command-line count: a whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 1")
+    return value
+
+
+def parse_args():
+    """TICKS and ROUNDS from the command line."""
+    parser = argparse.ArgumentParser(prog="mujoco_reference.py")
+    parser.add_argument("ticks", nargs="?", type=whole_number, default=2000, help="control ticks per round")
+    parser.add_argument("rounds", nargs="?", type=whole_number, default=3, help="rounds")
+    args = parser.parse_args()
+    return args.ticks, args.rounds
 
 
 def pin_to_one_core():
@@ -67,7 +68,7 @@ def cpu_model():
 
 
 def main():
-    ticks, rounds = parse_args(sys.argv[1:])
+    ticks, rounds = parse_args()
     try:
         import mujoco
         import numpy as np

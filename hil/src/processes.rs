@@ -188,6 +188,8 @@ pub struct TickRecord {
     pub decode_errors: u64,
     /// Actions that came late or for another tick, so far.
     pub stale_actions: u64,
+    /// How long after its deadline the controller woke for this tick, µs.
+    pub woke_late_us: u32,
 }
 
 /// What `hil-controller` prints when it exits.
@@ -222,6 +224,7 @@ fn tick_record(report: &TickReport, injector: &FaultInjector, end: Option<String
         state_frames_delivered: injector.state_frames_delivered(),
         decode_errors: report.stats.bus_decode_errors,
         stale_actions: report.stats.stale_actions,
+        woke_late_us: report.woke_late_us,
     }
 }
 

@@ -238,7 +238,7 @@ pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
         check: |_| Ok(String::new()),
     };
     match run_case(options, &warm_up) {
-        Ok(run) => println!("HIL-WARMUP {:?}", run.learners.first()),
+        Ok(run) => println!("HIL-WARMUP {:?}; {}", run.learners.first(), timing(&run)),
         Err(e) => println!("HIL-WARMUP failed: {e}"),
     }
     let mut results = Vec::new();
@@ -249,7 +249,9 @@ pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
         let result = match run_case(options, &case) {
             Ok(run) => match (case.check)(&run) {
                 Ok(detail) => CaseResult { name: case.name.into(), passed: true, detail },
-                Err(detail) => CaseResult { name: case.name.into(), passed: false, detail },
+                Err(detail) => {
+                    CaseResult { name: case.name.into(), passed: false, detail: format!("{detail}; {}", timing(&run)) }
+                }
             },
             Err(e) => CaseResult { name: case.name.into(), passed: false, detail: format!("did not run: {e}") },
         };
@@ -259,6 +261,38 @@ pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
     let passed = results.iter().filter(|r| r.passed).count();
     println!("HIL-SUMMARY {passed}/{}", results.len());
     results
+}
+
+/// Ticks of the controller's log a failed case's detail ends with.
+const LAST_TICKS: usize = 8;
+
+/// What a failed case's detail adds so that a stall of the controller can be told from the
+/// fault under test (the guest's logs stay in the guest): the loop's timing, and its last ticks
+/// as `bus tick: wake-up lateness, state frames delivered, hold`.
+fn timing(run: &CaseRun) -> String {
+    let s = &run.summary;
+    let last: Vec<String> = run.ticks[run.ticks.len().saturating_sub(LAST_TICKS)..]
+        .iter()
+        .map(|t| {
+            let hold = t.hold.as_deref().unwrap_or("acted");
+            format!(
+                "{}: +{:.1} ms, {} frames, {hold}",
+                t.bus_tick,
+                f64::from(t.woke_late_us) * 1e-3,
+                t.state_frames_delivered
+            )
+        })
+        .collect();
+    format!(
+        "{} overruns in {} ticks, wake-up lateness max {} µs, work done max {} µs after the deadline (bus tick {}); \
+         last ticks [{}]",
+        s.overruns,
+        s.ticks,
+        s.lateness_us.max,
+        s.completion_us.max,
+        s.slowest_bus_tick,
+        last.join("; ")
+    )
 }
 
 /// A child process that is killed if it is still running when dropped.

@@ -159,8 +159,9 @@ impl Default for SafetyConfig {
 pub struct DeadlineConfig {
     /// Real time: how long after SYNC the runner waits at most for the nodes' state frames, s.
     pub state_window: f64,
-    /// Real time: how long after SYNC the learner's action may arrive, s; more than the state
-    /// window, and short enough of the period to leave the tick its work.
+    /// Real time: how long after the tick's deadline the learner's action may arrive, s; more
+    /// than the state window, and short enough of the period to leave the tick its work. (A tick
+    /// that starts late still gives the nodes their state window, and may leave the learner less.)
     pub action_deadline: f64,
     /// Ticks a cell reset may take before the episode start is refused.
     pub reset_timeout_ticks: u32,

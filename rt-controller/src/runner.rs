@@ -77,6 +77,9 @@ pub struct TickReport {
     pub output: TickOutput,
     /// The runner's counters after this tick.
     pub stats: RunnerStats,
+    /// How long after its deadline the real-time loop woke for this tick, µs (0 outside
+    /// [`Runner::run_realtime`]).
+    pub woke_late_us: u32,
 }
 
 /// Drives a [`Controller`] over a robot bus and a learner link.
@@ -330,7 +333,7 @@ impl<L: ControllerEnd> Runner<L> {
             self.episode = Episode::Idle;
         }
         self.stats.ticks += 1;
-        Ok(TickReport { bus_tick: self.bus_tick, tag, output, stats: self.stats })
+        Ok(TickReport { bus_tick: self.bus_tick, tag, output, stats: self.stats, woke_late_us: 0 })
     }
 
     /// The learner is gone (the link closed): stop a running episode in this tick, with zero
@@ -374,9 +377,10 @@ impl<L: ControllerEnd> Runner<L> {
     }
 
     /// Runs ticks at `period` on the wall clock until `keep_going` says stop. Each tick: wake at
-    /// its absolute deadline, SYNC, wait for the state frames (at most the state window), observe,
-    /// wait for the action (at most the action deadline), tick, command. The control path is warmed
-    /// up (see [`Controller::warm_up`]) before the first deadline.
+    /// its absolute deadline, SYNC, wait for the state frames (at most the state window after the
+    /// SYNC), observe, wait for the action (at most the action deadline after the deadline), tick,
+    /// command. A tick that wakes late still starts at once, so the loop catches up. The control
+    /// path is warmed up (see [`Controller::warm_up`]) before the first deadline.
     pub fn run_realtime<B: CanBus>(
         &mut self,
         bus: &mut B,
@@ -394,9 +398,15 @@ impl<L: ControllerEnd> Runner<L> {
         self.slowest = (0, 0);
         loop {
             clock::sleep_until_ns(deadline);
-            self.lateness.record(clock::now_ns().saturating_sub(deadline));
+            let woke_late = clock::now_ns().saturating_sub(deadline);
+            self.lateness.record(woke_late);
             self.begin_tick(bus)?;
-            let state_by = deadline + state_window.as_nanos() as u64;
+            // The state window counts from the SYNC just sent, not from the deadline: after a
+            // stall of this loop the ticks that catch up still give the nodes their whole window,
+            // and the controller's own lateness is not charged to them as staleness (three such
+            // ticks in a row were a stale-node stop). The action deadline stays on the deadline,
+            // so that those ticks end on time and the loop catches up.
+            let state_by = clock::now_ns() + state_window.as_nanos() as u64;
             loop {
                 self.read_bus(bus)?;
                 if self.snapshot.complete() || clock::now_ns() >= state_by {
@@ -407,7 +417,8 @@ impl<L: ControllerEnd> Runner<L> {
             self.sense(bus)?;
             let action_by = deadline + action_deadline.as_nanos() as u64;
             self.wait_for_action(Duration::from_nanos(action_by.saturating_sub(clock::now_ns())))?;
-            let report = self.finish_tick(bus)?;
+            let mut report = self.finish_tick(bus)?;
+            report.woke_late_us = (woke_late / 1000).min(u64::from(u32::MAX)) as u32;
             let done = clock::now_ns().saturating_sub(deadline);
             self.completion.record(done);
             if done > self.slowest.1 {

@@ -1,38 +1,45 @@
 //! The runner end to end against a kinematic stand-in for the cell: handshake, reset, episode,
-//! and the real-time loop with a silent learner (hold, then watchdog).
+//! and the real-time loop with a silent learner (hold, then watchdog), on time and after a stall.
 
 mod common;
 
 use std::collections::VecDeque;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use protocol::bus::CanBus;
 use protocol::can::{CommandMode, Frame, RawFrame};
 use protocol::link::{
-    ActionMsg, ControllerMsg, EndReason, EpisodeStart, Hello, LearnerMsg, OrientationRequest, PROTOCOL_VERSION,
-    RejectReason, Tag,
+    ActionMsg, ControllerMsg, EndReason, EpisodeEnd, EpisodeStart, Hello, LearnerMsg, OrientationRequest,
+    PROTOCOL_VERSION, RejectReason, Tag,
 };
 use rt_controller::config::START_POSTURE;
 use rt_controller::link::{InProcess, LinkEnd, in_process};
 use rt_controller::robot::Joints;
-use rt_controller::runner::{Runner, RunnerConfig, request_realtime};
+use rt_controller::runner::{Runner, RunnerConfig, TimingReport, request_realtime};
 use rt_controller::{Controller, ControllerConfig, RobotModel};
 
-/// A cell whose arm follows its velocity commands exactly; it answers on the same bus call.
+/// A cell whose arm follows its velocity commands exactly; its answers can be read `latency`
+/// after the frame that asked for them (none: on the same bus call).
 struct KinematicCell {
     q: Joints,
     qdot: Joints,
-    outbox: VecDeque<RawFrame>,
+    latency: Duration,
+    /// Answers, with when they become readable.
+    outbox: VecDeque<(Instant, RawFrame)>,
     commands: u32,
 }
 
 impl KinematicCell {
     fn new() -> Self {
-        Self { q: Joints::from(START_POSTURE), qdot: Joints::zeros(), outbox: VecDeque::new(), commands: 0 }
+        Self::answering_after(Duration::ZERO)
+    }
+
+    fn answering_after(latency: Duration) -> Self {
+        Self { q: Joints::from(START_POSTURE), qdot: Joints::zeros(), latency, outbox: VecDeque::new(), commands: 0 }
     }
 
     fn push(&mut self, f: Frame) {
-        self.outbox.push_back(f.encode().unwrap());
+        self.outbox.push_back((Instant::now() + self.latency, f.encode().unwrap()));
     }
 }
 
@@ -61,7 +68,13 @@ impl CanBus for KinematicCell {
     }
 
     fn try_recv(&mut self) -> Result<Option<RawFrame>, ()> {
-        Ok(self.outbox.pop_front())
+        match self.outbox.front() {
+            Some(&(readable, raw)) if readable <= Instant::now() => {
+                self.outbox.pop_front();
+                Ok(Some(raw))
+            }
+            _ => Ok(None),
+        }
     }
 }
 
@@ -156,14 +169,15 @@ fn handshake_reset_and_a_lockstep_episode() {
     assert_eq!(r.stats().bus_decode_errors, 0);
 }
 
-#[test]
-fn silent_learner_in_real_time_holds_then_watchdog() {
+/// One episode on the wall clock with a learner that never answers, against a cell that answers
+/// after `latency`; with `stall`, the loop stalls for that long after the given bus tick. Returns
+/// the episode's end, the running ticks that held, and the loop's timing.
+fn silent_learner_in_real_time(latency: Duration, stall: Option<(u32, Duration)>) -> (EpisodeEnd, u32, TimingReport) {
     println!("{}", request_realtime(10));
     let config = ControllerConfig::default();
-    let k = config.safety.watchdog_ticks;
     let digest = config.digest();
     let (mut r, mut learner) = runner(config);
-    let mut cell = KinematicCell::new();
+    let mut cell = KinematicCell::answering_after(latency);
     learner.send(&LearnerMsg::Hello(Hello { protocol_version: PROTOCOL_VERSION, config_digest: digest })).unwrap();
     let start = EpisodeStart { tag: Tag { episode: 1, tick: 0 }, seed: 1, orientation: OrientationRequest::Random };
     learner.send(&LearnerMsg::StartEpisode(start)).unwrap();
@@ -174,21 +188,46 @@ fn silent_learner_in_real_time_holds_then_watchdog() {
                 holds += 1;
                 assert_eq!(report.output.joint_velocity, [0.0; 7]);
             }
+            if let Some((after, how_long)) = stall
+                && report.bus_tick == after
+            {
+                std::thread::sleep(how_long);
+            }
             report.output.end.is_none() && report.bus_tick < 100
         })
         .unwrap();
+    println!("{timing:?}");
     let mut end = None;
     while let Some(m) = learner.try_recv().unwrap() {
         if let ControllerMsg::EpisodeEnd(e) = m {
             end = Some(e);
         }
     }
-    let end = end.expect("the watchdog ended the episode");
+    (end.expect("the episode ended"), holds, timing)
+}
+
+#[test]
+fn silent_learner_in_real_time_holds_then_watchdog() {
+    let k = ControllerConfig::default().safety.watchdog_ticks;
+    let (end, holds, timing) = silent_learner_in_real_time(Duration::ZERO, None);
     assert_eq!(end.reason, EndReason::Watchdog);
     assert_eq!(end.counters.actions_missed, k);
     assert_eq!(holds, k - 1);
     assert_eq!(end.tag.tick, k - 1);
-    println!("{timing:?}");
     // The reset happens within the first tick, so the episode is all K ticks of the run.
     assert_eq!(timing.ticks, u64::from(k));
+}
+
+/// After the loop stalls for four periods, the ticks that catch up still wait the state window
+/// for the nodes' answers: the stall is the controller's overrun, not three stale ticks of a
+/// node. (Counted from the deadline, the window had closed before those ticks began, and the
+/// episode ended with a stale-node stop of node 1: the fault that a fault-free episode of the
+/// HIL suite once ended with under software emulation.)
+#[test]
+fn a_stalled_loop_still_gives_the_nodes_their_state_window() {
+    let k = ControllerConfig::default().safety.watchdog_ticks;
+    let (end, _, timing) = silent_learner_in_real_time(Duration::from_millis(2), Some((3, Duration::from_millis(200))));
+    assert_eq!(end.reason, EndReason::Watchdog, "ended {end:?}");
+    assert_eq!(end.counters.actions_missed, k);
+    assert!(timing.overruns >= 1, "the stall was no overrun: {timing:?}");
 }

@@ -418,7 +418,7 @@ impl<L: ControllerEnd> Runner<L> {
             let action_by = deadline + action_deadline.as_nanos() as u64;
             self.wait_for_action(Duration::from_nanos(action_by.saturating_sub(clock::now_ns())))?;
             let mut report = self.finish_tick(bus)?;
-            report.woke_late_us = (woke_late / 1000).min(u64::from(u32::MAX)) as u32;
+            report.woke_late_us = whole_micros(woke_late);
             let done = clock::now_ns().saturating_sub(deadline);
             self.completion.record(done);
             if done > self.slowest.1 {
@@ -447,6 +447,11 @@ impl<L: ControllerEnd> Runner<L> {
     }
 }
 
+/// Nanoseconds as whole microseconds, saturating at `u32::MAX` (over an hour).
+fn whole_micros(ns: u64) -> u32 {
+    (ns / 1000).min(u64::from(u32::MAX)) as u32
+}
+
 /// Durations of the last ticks in µs, in storage reserved up front so that recording one
 /// inside the loop never allocates; once full, the oldest is overwritten.
 #[derive(Debug, Clone)]
@@ -467,7 +472,7 @@ impl LatencySamples {
     }
 
     fn record(&mut self, ns: u64) {
-        let us = (ns / 1000).min(u64::from(u32::MAX)) as u32;
+        let us = whole_micros(ns);
         if self.samples.len() < self.samples.capacity() {
             self.samples.push(us);
         } else {

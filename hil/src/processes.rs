@@ -190,6 +190,8 @@ pub struct TickRecord {
     pub stale_actions: u64,
     /// How long after its deadline the controller woke for this tick, µs.
     pub woke_late_us: u32,
+    /// How long after its deadline the controller's work for this tick ended, µs.
+    pub done_late_us: u32,
 }
 
 /// What `hil-controller` prints when it exits.
@@ -225,6 +227,7 @@ fn tick_record(report: &TickReport, injector: &FaultInjector, end: Option<String
         decode_errors: report.stats.bus_decode_errors,
         stale_actions: report.stats.stale_actions,
         woke_late_us: report.woke_late_us,
+        done_late_us: report.done_late_us,
     }
 }
 
@@ -423,8 +426,10 @@ pub fn run_policy(
 }
 
 /// What the bridge forwarded.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct BridgeStats {
+    /// SCHED_FIFO and mlockall, as granted.
+    pub realtime: String,
     /// Frames from the CAN interface to UDP.
     pub to_udp: u64,
     /// Frames from UDP to the CAN interface.
@@ -447,7 +452,9 @@ pub fn run_bridge(
     ];
     let mut can = Tapped::new(can, candump_log(candump, interface)?);
     let mut udp = udp;
-    let mut stats = BridgeStats::default();
+    // The bridge stands in for the bus itself, which never waits for a CPU: ahead of the
+    // controller (40) and of the learners, so their work does not hold the nodes' frames back.
+    let mut stats = BridgeStats { realtime: request_realtime(45).to_string(), ..BridgeStats::default() };
     // An empty datagram tells the robot where to answer before the first SYNC.
     udp.announce()?;
     while !stop.load(Ordering::Relaxed) {

@@ -70,7 +70,9 @@ pub struct SuiteOptions {
     /// Run only the cases whose name contains this.
     pub only: Option<String>,
     /// Under software emulation (the VM runner's TCG guest, `HIL_EMULATED` set): the guest is no
-    /// real-time platform, so missed deadlines are reported but not held against the controller.
+    /// real-time platform, so missed deadlines are reported but not held against the controller,
+    /// and a case that failed by a stale-node stop just after a stall of the controller's loop
+    /// runs once more, its verdict the second run's (both are printed).
     pub emulated: bool,
     /// A controller configuration file for every `hil-controller` of the suite, whose
     /// thresholds the checks then hold it to (none: the defaults).
@@ -237,7 +239,7 @@ pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
         learners: vec![Learner::scripted(1, 999)],
         check: |_| Ok(String::new()),
     };
-    match run_case(options, &warm_up) {
+    match run_case(options, &warm_up, warm_up.name) {
         Ok(run) => println!("HIL-WARMUP {:?}; {}", run.learners.first(), timing(&run)),
         Err(e) => println!("HIL-WARMUP failed: {e}"),
     }
@@ -246,15 +248,22 @@ pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
         if options.only.as_deref().is_some_and(|o| !case.name.contains(o)) {
             continue;
         }
-        let result = match run_case(options, &case) {
-            Ok(run) => match (case.check)(&run) {
-                Ok(detail) => CaseResult { name: case.name.into(), passed: true, detail },
-                Err(detail) => {
-                    CaseResult { name: case.name.into(), passed: false, detail: format!("{detail}; {}", timing(&run)) }
-                }
-            },
-            Err(e) => CaseResult { name: case.name.into(), passed: false, detail: format!("did not run: {e}") },
-        };
+        let mut verdict = judge(options, &case, case.name);
+        if options.emulated
+            && !verdict.passed
+            && let Some(stall) = verdict.stall.take()
+        {
+            println!("HIL-RETRY {} {}", case.name, verdict.detail);
+            let second = judge(options, &case, &format!("{}-again", case.name));
+            verdict = Verdict {
+                detail: format!(
+                    "{} (second run; the first ended after a stall of the emulated machine: {stall})",
+                    second.detail
+                ),
+                ..second
+            };
+        }
+        let result = CaseResult { name: case.name.into(), passed: verdict.passed, detail: verdict.detail };
         println!("HIL-CASE {} {} {}", result.name, if result.passed { "PASS" } else { "FAIL" }, result.detail);
         results.push(result);
     }
@@ -263,12 +272,63 @@ pub fn run(options: &SuiteOptions) -> Vec<CaseResult> {
     results
 }
 
+/// One run of a case, judged.
+struct Verdict {
+    passed: bool,
+    /// Figures, or what went wrong.
+    detail: String,
+    /// Where a failed run ended in a stale-node stop just after a stall of the controller's loop:
+    /// that stall ([`stall_before_stale_stop`]).
+    stall: Option<String>,
+}
+
+/// Runs `case` with its logs under `dir_name` and judges it.
+fn judge(options: &SuiteOptions, case: &Case, dir_name: &str) -> Verdict {
+    match run_case(options, case, dir_name) {
+        Ok(run) => match (case.check)(&run) {
+            Ok(detail) => Verdict { passed: true, detail, stall: None },
+            Err(detail) => Verdict {
+                passed: false,
+                detail: format!("{detail}; {}", timing(&run)),
+                stall: stall_before_stale_stop(&run.ticks, &run.config),
+            },
+        },
+        Err(e) => Verdict { passed: false, detail: format!("did not run: {e}"), stall: None },
+    }
+}
+
+/// Under software emulation the whole guest stalls now and then (20–70 ms seen on CI's
+/// machines), and on a slow draw the bus round trips through the bridge and the host can stay
+/// late for the ticks after it: three ticks without a node's frames are then a stale-node stop,
+/// the controller's right answer to a bus it lost, but no verdict on the fault under test. This
+/// finds that shape: the first stale-node stop of the run, with no state frame lost to the
+/// injected faults in the [`stale_ticks`](rt_controller::config::SafetyConfig::stale_ticks)
+/// ticks before it, and among those ticks (or the one before them) one whose work ran past the
+/// period. It says which tick stalled, and how long.
+fn stall_before_stale_stop(ticks: &[TickRecord], config: &ControllerConfig) -> Option<String> {
+    let stop = ticks.iter().position(|t| t.end.as_deref().is_some_and(|e| e.starts_with("fault:stalenode")))?;
+    let first = stop.saturating_sub(config.safety.stale_ticks as usize + 1);
+    let lost_before = first.checked_sub(1).map_or(0, |i| ticks[i].faults.state_frames_lost);
+    if ticks[stop].faults.state_frames_lost > lost_before {
+        return None;
+    }
+    let period_us = config.tick_period * 1e6;
+    let stalled = ticks[first..=stop].iter().find(|t| f64::from(t.done_late_us) > period_us)?;
+    Some(format!(
+        "bus tick {}'s work ended {:.1} ms after its deadline, {} tick(s) before the stop",
+        stalled.bus_tick,
+        f64::from(stalled.done_late_us) * 1e-3,
+        ticks[stop].bus_tick - stalled.bus_tick
+    ))
+}
+
 /// Ticks of the controller's log a failed case's detail ends with.
 const LAST_TICKS: usize = 8;
 
 /// What a failed case's detail adds so that a stall of the controller can be told from the
 /// fault under test (the guest's logs stay in the guest): the loop's timing, and its last ticks
-/// as `bus tick: wake-up lateness, state frames delivered, hold`.
+/// as `bus tick: wake-up lateness, work done, state frames delivered, hold` (times after the
+/// tick's deadline).
 fn timing(run: &CaseRun) -> String {
     let s = &run.summary;
     let last: Vec<String> = run.ticks[run.ticks.len().saturating_sub(LAST_TICKS)..]
@@ -276,9 +336,10 @@ fn timing(run: &CaseRun) -> String {
         .map(|t| {
             let hold = t.hold.as_deref().unwrap_or("acted");
             format!(
-                "{}: +{:.1} ms, {} frames, {hold}",
+                "{}: +{:.1} ms, done +{:.1} ms, {} frames, {hold}",
                 t.bus_tick,
                 f64::from(t.woke_late_us) * 1e-3,
+                f64::from(t.done_late_us) * 1e-3,
                 t.state_frames_delivered
             )
         })
@@ -413,8 +474,8 @@ fn s(path: &Path) -> String {
     path.display().to_string()
 }
 
-fn run_case(options: &SuiteOptions, case: &Case) -> Result<CaseRun, Error> {
-    let dir = options.out.join(case.name);
+fn run_case(options: &SuiteOptions, case: &Case, dir_name: &str) -> Result<CaseRun, Error> {
+    let dir = options.out.join(dir_name);
     std::fs::create_dir_all(&dir)?;
     let robot_log = dir.join("robot.log");
     let controller_log = dir.join("controller.log");
@@ -814,5 +875,75 @@ fn check_episodes(run: &CaseRun) -> Result<String, String> {
     match verdict {
         Ok(()) => Ok(figures),
         Err(e) => Err(format!("{e}; {figures}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::faults::FaultStats;
+
+    /// A running tick with all its state frames, done `done_ms` after its deadline.
+    fn tick(bus_tick: u32, done_ms: u32) -> TickRecord {
+        TickRecord {
+            bus_tick,
+            episode_tick: Some(bus_tick),
+            hold: None,
+            end: None,
+            max_joint_speed: 0.1,
+            fault_active: true,
+            faults: FaultStats::default(),
+            state_frames_delivered: STATE_FRAMES_PER_TICK,
+            decode_errors: 0,
+            stale_actions: 0,
+            woke_late_us: 300,
+            done_late_us: done_ms * 1000,
+        }
+    }
+
+    /// Ticks 0–9, tick `stalled` done 62 ms after its deadline, then two ticks without frames and
+    /// a stale-node stop at tick 9.
+    fn stale_stop_after(stalled: u32) -> Vec<TickRecord> {
+        let mut ticks: Vec<_> = (0..10).map(|t| tick(t, if t == stalled { 62 } else { 20 })).collect();
+        for t in &mut ticks[7..] {
+            t.state_frames_delivered = 0;
+            t.hold = Some("BusIncomplete".into());
+        }
+        ticks[9].end = Some("fault:stalenode(8)".into());
+        ticks
+    }
+
+    #[test]
+    fn a_stale_stop_just_after_an_overrun_is_a_stall() {
+        let config = ControllerConfig::default();
+        let stall = stall_before_stale_stop(&stale_stop_after(6), &config).expect("a stall");
+        assert!(stall.starts_with("bus tick 6's work ended 62.0 ms after its deadline, 3 tick(s)"), "{stall}");
+    }
+
+    #[test]
+    fn a_stale_stop_without_a_recent_overrun_is_no_stall() {
+        let config = ControllerConfig::default();
+        // The overrun came five ticks before the stop: the frames stayed away on their own.
+        assert_eq!(stall_before_stale_stop(&stale_stop_after(4), &config), None);
+        // No overrun at all.
+        assert_eq!(stall_before_stale_stop(&stale_stop_after(99), &config), None);
+    }
+
+    #[test]
+    fn frames_the_faults_took_make_a_stale_stop_no_stall() {
+        let config = ControllerConfig::default();
+        let mut ticks = stale_stop_after(6);
+        for t in &mut ticks[8..] {
+            t.faults.state_frames_lost = 19;
+        }
+        assert_eq!(stall_before_stale_stop(&ticks, &config), None);
+    }
+
+    #[test]
+    fn a_run_that_ended_otherwise_is_no_stall() {
+        let config = ControllerConfig::default();
+        let mut ticks = stale_stop_after(6);
+        ticks[9].end = Some("watchdog".into());
+        assert_eq!(stall_before_stale_stop(&ticks, &config), None);
     }
 }

@@ -317,15 +317,7 @@ impl Guest {
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
-        // The guest's vCPU threads share this machine's cores with the host-side robot; ahead of
-        // it (where allowed), the guest's 20 Hz loop is not stalled by the host's scheduler.
-        // Safety: setpriority(2) only, between fork and exec.
-        unsafe {
-            command.pre_exec(|| {
-                libc::setpriority(libc::PRIO_PROCESS, 0, -10);
-                Ok(())
-            });
-        }
+        ahead_of_the_host(&mut command);
         let mut child = command.spawn().map_err(|e| Error::Vm(format!("cannot start qemu: {e}")))?;
         let stdout = child.stdout.take().ok_or_else(|| Error::Vm("qemu has no stdout".into()))?;
         let (tx, lines) = channel();
@@ -354,10 +346,26 @@ impl Drop for Guest {
     }
 }
 
+/// Where allowed, runs `command` ahead of this machine's other work (nice -10). The guest's
+/// vCPU threads and the host-side robot share the machine's cores with whatever else runs here;
+/// both are the robot cell's real time, and the robot, idle most of the tick, must not wait
+/// behind the emulator to answer a SYNC either, so both get it.
+fn ahead_of_the_host(command: &mut Command) {
+    // Safety: setpriority(2) only, between fork and exec.
+    unsafe {
+        command.pre_exec(|| {
+            libc::setpriority(libc::PRIO_PROCESS, 0, -10);
+            Ok(())
+        });
+    }
+}
+
 /// The robot process on the host, listening on UDP.
 fn start_robot(options: &VmOptions) -> Result<(Child, u16), Error> {
     let log = std::fs::File::create(options.work.join("robot.err"))?;
-    let mut child = Command::new(options.bin_dir.join("hil-robot"))
+    let mut command = Command::new(options.bin_dir.join("hil-robot"));
+    ahead_of_the_host(&mut command);
+    let mut child = command
         .args(["--udp-bind", "127.0.0.1:0"])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -418,6 +426,12 @@ pub fn run(options: &VmOptions) -> Result<VmReport, Error> {
     // Safety: kill(2) on our own child.
     unsafe { libc::kill(robot.id() as libc::pid_t, libc::SIGTERM) };
     let _ = robot.wait();
+    // Its closing line says whether the host side kept up (physics lag, SYNC timeouts).
+    if let Ok(said) = std::fs::read_to_string(options.work.join("robot.err"))
+        && let Some(last) = said.lines().last()
+    {
+        eprintln!("vm: host robot: {last}");
+    }
     result
 }
 

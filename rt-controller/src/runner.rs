@@ -80,6 +80,9 @@ pub struct TickReport {
     /// How long after its deadline the real-time loop woke for this tick, µs (0 outside
     /// [`Runner::run_realtime`]).
     pub woke_late_us: u32,
+    /// How long after its deadline this tick's work ended, µs (0 outside
+    /// [`Runner::run_realtime`]); past the period is an overrun.
+    pub done_late_us: u32,
 }
 
 /// Drives a [`Controller`] over a robot bus and a learner link.
@@ -333,7 +336,7 @@ impl<L: ControllerEnd> Runner<L> {
             self.episode = Episode::Idle;
         }
         self.stats.ticks += 1;
-        Ok(TickReport { bus_tick: self.bus_tick, tag, output, stats: self.stats, woke_late_us: 0 })
+        Ok(TickReport { bus_tick: self.bus_tick, tag, output, stats: self.stats, woke_late_us: 0, done_late_us: 0 })
     }
 
     /// The learner is gone (the link closed): stop a running episode in this tick, with zero
@@ -418,8 +421,9 @@ impl<L: ControllerEnd> Runner<L> {
             let action_by = deadline + action_deadline.as_nanos() as u64;
             self.wait_for_action(Duration::from_nanos(action_by.saturating_sub(clock::now_ns())))?;
             let mut report = self.finish_tick(bus)?;
-            report.woke_late_us = whole_micros(woke_late);
             let done = clock::now_ns().saturating_sub(deadline);
+            report.woke_late_us = whole_micros(woke_late);
+            report.done_late_us = whole_micros(done);
             self.completion.record(done);
             if done > self.slowest.1 {
                 self.slowest = (report.bus_tick, done);

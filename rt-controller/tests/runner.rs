@@ -171,8 +171,12 @@ fn handshake_reset_and_a_lockstep_episode() {
 
 /// One episode on the wall clock with a learner that never answers, against a cell that answers
 /// after `latency`; with `stall`, the loop stalls for that long after the given bus tick. Returns
-/// the episode's end, the running ticks that held, and the loop's timing.
-fn silent_learner_in_real_time(latency: Duration, stall: Option<(u32, Duration)>) -> (EpisodeEnd, u32, TimingReport) {
+/// the episode's end, the running ticks that held, the loop's timing, and the bus ticks that
+/// reported an overrun.
+fn silent_learner_in_real_time(
+    latency: Duration,
+    stall: Option<(u32, Duration)>,
+) -> (EpisodeEnd, u32, TimingReport, Vec<u32>) {
     println!("{}", request_realtime(10));
     let config = ControllerConfig::default();
     let digest = config.digest();
@@ -182,8 +186,12 @@ fn silent_learner_in_real_time(latency: Duration, stall: Option<(u32, Duration)>
     let start = EpisodeStart { tag: Tag { episode: 1, tick: 0 }, seed: 1, orientation: OrientationRequest::Random };
     learner.send(&LearnerMsg::StartEpisode(start)).unwrap();
     let mut holds = 0;
+    let mut overran = Vec::new();
     let timing = r
         .run_realtime(&mut cell, Duration::from_millis(50), |report| {
+            if report.done_late_us > 50_000 {
+                overran.push(report.bus_tick);
+            }
             if report.output.hold.is_some() && report.output.end.is_none() {
                 holds += 1;
                 assert_eq!(report.output.joint_velocity, [0.0; 7]);
@@ -203,13 +211,13 @@ fn silent_learner_in_real_time(latency: Duration, stall: Option<(u32, Duration)>
             end = Some(e);
         }
     }
-    (end.expect("the episode ended"), holds, timing)
+    (end.expect("the episode ended"), holds, timing, overran)
 }
 
 #[test]
 fn silent_learner_in_real_time_holds_then_watchdog() {
     let k = ControllerConfig::default().safety.watchdog_ticks;
-    let (end, holds, timing) = silent_learner_in_real_time(Duration::ZERO, None);
+    let (end, holds, timing, _) = silent_learner_in_real_time(Duration::ZERO, None);
     assert_eq!(end.reason, EndReason::Watchdog);
     assert_eq!(end.counters.actions_missed, k);
     assert_eq!(holds, k - 1);
@@ -226,8 +234,11 @@ fn silent_learner_in_real_time_holds_then_watchdog() {
 #[test]
 fn a_stalled_loop_still_gives_the_nodes_their_state_window() {
     let k = ControllerConfig::default().safety.watchdog_ticks;
-    let (end, _, timing) = silent_learner_in_real_time(Duration::from_millis(2), Some((3, Duration::from_millis(200))));
+    let (end, _, timing, overran) =
+        silent_learner_in_real_time(Duration::from_millis(2), Some((3, Duration::from_millis(200))));
     assert_eq!(end.reason, EndReason::Watchdog, "ended {end:?}");
     assert_eq!(end.counters.actions_missed, k);
     assert!(timing.overruns >= 1, "the stall was no overrun: {timing:?}");
+    // The tick after the stall woke four periods late: its own report says it overran.
+    assert!(overran.contains(&4), "bus tick 4 did not report its overrun; overran: {overran:?}");
 }

@@ -24,7 +24,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let stop = hil::processes::stop_requested();
     let result = hil::processes::run_bridge(&cli.iface, cli.udp, cli.candump.as_deref(), stop).map(|s| {
-        eprintln!("hil-bridge: {} frames to UDP, {} frames to {}", s.to_udp, s.to_can, cli.iface);
+        eprintln!("hil-bridge: {} frames to UDP, {} frames to {}; {}", s.to_udp, s.to_can, cli.iface, s.realtime);
     });
     hil::cli::finish("hil-bridge", result)
 }

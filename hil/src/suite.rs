@@ -301,9 +301,9 @@ fn judge(options: &SuiteOptions, case: &Case, dir_name: &str) -> Verdict {
 /// machines), and on a slow draw the bus round trips through the bridge and the host can stay
 /// late for the ticks after it: three ticks without a node's frames are then a stale-node stop,
 /// the controller's right answer to a bus it lost, but no verdict on the fault under test. This
-/// finds that shape: the first stale-node stop of the run, with no state frame lost to the
-/// injected faults in the [`stale_ticks`](rt_controller::config::SafetyConfig::stale_ticks)
-/// ticks before it, and among those ticks (or the one before them) one whose work ran past the
+/// finds that shape: the first stale-node stop of the run and the
+/// [`stale_ticks`](rt_controller::config::SafetyConfig::stale_ticks) + 1 ticks before it, with
+/// no state frame lost to the injected faults in them, and one of them whose work ran past the
 /// period. It says which tick stalled, and how long.
 fn stall_before_stale_stop(ticks: &[TickRecord], config: &ControllerConfig) -> Option<String> {
     let stop = ticks.iter().position(|t| t.end.as_deref().is_some_and(|e| e.starts_with("fault:stalenode")))?;
@@ -318,7 +318,7 @@ fn stall_before_stale_stop(ticks: &[TickRecord], config: &ControllerConfig) -> O
         "bus tick {}'s work ended {:.1} ms after its deadline, {} tick(s) before the stop",
         stalled.bus_tick,
         f64::from(stalled.done_late_us) * 1e-3,
-        ticks[stop].bus_tick - stalled.bus_tick
+        ticks[stop].bus_tick.saturating_sub(stalled.bus_tick)
     ))
 }
 
